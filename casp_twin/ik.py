@@ -210,7 +210,7 @@ def ik_base(kp: KinParams, geo: OPWGeometry, T_tcp: np.ndarray, eps: float = 1e-
             q3 = -geo.s3 * psi
             arm_q.append((sh, el, q1, q2, q3, ok_el))
     # label elbow up/down geometrically (the +-acos branch is not the same label everywhere)
-    for sh, el, q1, q2, q3, ok_el in arm_q:
+    for sh, _el, q1, q2, q3, ok_el in arm_q:
         qa = np.zeros((n, 6))
         qa[:, 0], qa[:, 1], qa[:, 2] = q1, q2, q3
         _, _, Rj = joint_frames(kp, qa, upto=3)

@@ -189,16 +189,16 @@ def parse_urdf(path: str | Path) -> URDFModel:
             mass = float(m_el.get("value", "0")) if m_el is not None else 0.0
             o = _origin(ie.find("origin"), f"link {name} inertial", src)
             ii = ie.find("inertia")
-            I = np.zeros((3, 3))
+            inertia = np.zeros((3, 3))
             if ii is not None:
                 g = {k: float(ii.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-                I = np.array(
+                inertia = np.array(
                     [[g["ixx"], g["ixy"], g["ixz"]], [g["ixy"], g["iyy"], g["iyz"]], [g["ixz"], g["iyz"], g["izz"]]]
                 )
             if not math.isfinite(mass) or mass < 0:
                 raise ModelError(f"{src}: link {name} mass must be a finite number >= 0 kg, got {mass}")
             R = o[:3, :3]
-            inertial = Inertial(mass, o[:3, 3].copy(), R @ I @ R.T)
+            inertial = Inertial(mass, o[:3, 3].copy(), R @ inertia @ R.T)
         cols = tuple(
             g for g in (_geometry(c, path.parent, f"link {name} collision", src) for c in el.findall("collision")) if g
         )
