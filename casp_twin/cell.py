@@ -55,13 +55,20 @@ def _show(value: Any) -> str:
     if isinstance(value, bool) or value is None:
         text = repr(value)
     elif isinstance(value, (int, float, np.integer, np.floating)):
-        text = f"{float(value):g}" if isinstance(value, (float, np.floating)) else str(value)
+        try:
+            text = f"{float(value):g}" if isinstance(value, (float, np.floating)) else str(value)
+        except (ValueError, OverflowError):  # ints too long for str()
+            text = "<an integer too large to print>"
     elif isinstance(value, np.ndarray):
         text = np.array2string(value, separator=", ", threshold=8).replace("\n", " ")
     else:
         text = repr(value)
     text = " ".join(text.split())
     return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _one_line(text: str) -> str:
+    return re.sub(r"\s*[\r\n]+\s*", " ", text).strip()
 
 
 def _type_name(value: Any) -> str:
@@ -87,7 +94,7 @@ class _Ctx:
         """An InputError ``<source>: <path> <rule>`` (one line)."""
         where = fmt_field(self.source, self.path) if self.path else (self.source or "cell")
         msg = f"{where} {rule}" if self.path else f"{where}: {rule}"
-        return InputError(" ".join(msg.split()))
+        return InputError(_one_line(msg))
 
 
 def _is_number(value: Any) -> bool:
@@ -112,13 +119,19 @@ def _number(value: Any, ctx: _Ctx, unit: str = "") -> float:
     except OverflowError:
         out = math.inf
     if not math.isfinite(out):
-        suffix = f" {unit}" if unit else ""
-        raise ctx.fail(f"must be a finite number{suffix}, got {_show(value)}")
+        raise ctx.fail(f"must be a finite number, got {_show(value)}")
     return out
 
 
-def _check_min(x: float, ctx: _Ctx, unit: str, *, gt: float | None = None,
-               ge: float | None = None, raw: Any = None) -> float:
+def _check_min(
+    x: float,
+    ctx: _Ctx,
+    unit: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    raw: Any = None,
+) -> float:
     u = f" {unit}" if unit else ""
     shown = _show(raw if raw is not None else x)
     if gt is not None and not x > gt:
@@ -156,8 +169,9 @@ def _string(value: Any, ctx: _Ctx, *, identifier: bool = False) -> str:
     return value
 
 
-def _mapping(value: Any, ctx: _Ctx, required: tuple[str, ...],
-             optional: tuple[str, ...] = ()) -> Mapping[str, Any]:
+def _mapping(
+    value: Any, ctx: _Ctx, required: tuple[str, ...], optional: tuple[str, ...] = ()
+) -> Mapping[str, Any]:
     """Check ``value`` is a mapping with string keys, no unknown and no missing keys."""
     if not isinstance(value, Mapping):
         what = "an empty value" if value is None else f"{_show(value)} ({_type_name(value)})"
@@ -212,7 +226,9 @@ def _points(xyz: Any, what: str = "xyz") -> np.ndarray:
     try:
         arr = np.asarray(xyz, dtype=float)
     except (TypeError, ValueError):
-        raise InputError(f"{what} must be numbers of shape (3,) or (N, 3), got {_show(xyz)}") from None
+        raise InputError(
+            f"{what} must be numbers of shape (3,) or (N, 3), got {_show(xyz)}"
+        ) from None
     if not (arr.shape == (3,) or (arr.ndim == 2 and arr.shape[1] == 3)):
         raise InputError(f"{what} must have shape (3,) or (N, 3), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -251,7 +267,9 @@ class Pose:
             raise InputError(f"pose matrix must be a finite 4x4 array, got shape {M.shape}")
         R = M[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise InputError("pose matrix rotation part must be a proper rotation (R R^T = I, det 1)")
+            raise InputError(
+                "pose matrix rotation part must be a proper rotation (R R^T = I, det 1)"
+            )
         return cls(tuple(M[:3, 3]), _matrix_to_rpy(R))
 
     @property
@@ -313,11 +331,17 @@ class ClampingField:
             _check_min(pitch[i], c.key("slot_pitch").index(i), "m", gt=0)
             _check_min(offset[i], c.key("slot_offset").index(i), "m", ge=0)
         if offset[0] > self.length:
-            raise c.key("slot_offset").index(0).fail(
-                f"must be <= length ({self.length:g} m), got {offset[0]:g}")
+            raise (
+                c.key("slot_offset")
+                .index(0)
+                .fail(f"must be <= length ({self.length:g} m), got {offset[0]:g}")
+            )
         if offset[1] > self.width:
-            raise c.key("slot_offset").index(1).fail(
-                f"must be <= width ({self.width:g} m), got {offset[1]:g}")
+            raise (
+                c.key("slot_offset")
+                .index(1)
+                .fail(f"must be <= width ({self.width:g} m), got {offset[1]:g}")
+            )
         object.__setattr__(self, "slot_pitch", pitch)
         object.__setattr__(self, "slot_offset", offset)
 
@@ -337,9 +361,7 @@ class ClampingField:
         m = _number(margin, _Ctx(None, "margin"), "m")
         xa = np.asarray(x, dtype=float)
         ya = np.asarray(y, dtype=float)
-        inside = (
-            (xa >= m) & (xa <= self.length - m) & (ya >= m) & (ya <= self.width - m)
-        )
+        inside = (xa >= m) & (xa <= self.length - m) & (ya >= m) & (ya <= self.width - m)
         return bool(inside) if inside.ndim == 0 else inside
 
     def footprint_corners(self, center_xy: Any, half_extents_xy: Any, yaw: float) -> np.ndarray:
@@ -354,8 +376,9 @@ class ClampingField:
         local = np.array([[h[0], h[1]], [-h[0], h[1]], [-h[0], -h[1]], [h[0], -h[1]]])
         return c + local @ R.T
 
-    def contains_footprint(self, center_xy: Any, half_extents_xy: Any, yaw: float,
-                           margin: float = 0.0) -> bool:
+    def contains_footprint(
+        self, center_xy: Any, half_extents_xy: Any, yaw: float, margin: float = 0.0
+    ) -> bool:
         """True if all four corners of the rotated rectangle are inside the field.
 
         ``center_xy`` [m] and ``half_extents_xy`` [m] are in the cell frame / the
@@ -458,11 +481,17 @@ class Cell:
         by_name: dict[str, RobotPlacement] = {}
         for i, r in enumerate(robots):
             if not isinstance(r, RobotPlacement):
-                raise c.key("robots").index(i).fail(f"must be a RobotPlacement, got {_type_name(r)}")
+                raise (
+                    c.key("robots").index(i).fail(f"must be a RobotPlacement, got {_type_name(r)}")
+                )
             if r.name in by_name:
                 j = next(k for k, o in enumerate(robots) if o.name == r.name)
-                raise c.key("robots").index(i).key("name").fail(
-                    f"must be unique, got {r.name!r} (already used by robots[{j}])")
+                raise (
+                    c.key("robots")
+                    .index(i)
+                    .key("name")
+                    .fail(f"must be unique, got {r.name!r} (already used by robots[{j}])")
+                )
             by_name[r.name] = r
         object.__setattr__(self, "robots", robots)
         object.__setattr__(self, "_by_name", by_name)
@@ -572,17 +601,25 @@ def _parse_cell(data: Any, source: str | None) -> Cell:
     root = _Ctx(source, "")
     if not isinstance(data, Mapping):
         what = "an empty document" if data is None else f"{_show(data)} ({_type_name(data)})"
-        raise root.fail(f"the cell file must be a mapping with keys {', '.join(_TOP_REQ)}; got {what}")
+        raise root.fail(
+            f"the cell file must be a mapping with keys {', '.join(_TOP_REQ)}; got {what}"
+        )
     d = _mapping(data, root, _TOP_REQ)
     meta = _mapping(d["metadata"], root.key("metadata"), _META_REQ, _META_OPT)
     name = _string(meta["name"], root.key("metadata").key("name"))
     description = meta.get("description", "")
     if not isinstance(description, str):
-        raise root.key("metadata").key("description").fail(
-            f"must be a string, got {_show(description)} ({_type_name(description)})")
+        raise (
+            root.key("metadata")
+            .key("description")
+            .fail(f"must be a string, got {_show(description)} ({_type_name(description)})")
+        )
     if "units" in meta and not isinstance(meta["units"], str):
-        raise root.key("metadata").key("units").fail(
-            f"must be a string, got {_show(meta['units'])} ({_type_name(meta['units'])})")
+        raise (
+            root.key("metadata")
+            .key("units")
+            .fail(f"must be a string, got {_show(meta['units'])} ({_type_name(meta['units'])})")
+        )
     fld = _parse_field(d["field"], root.key("field"))
     rc = root.key("robots")
     rlist = d["robots"]
@@ -595,8 +632,11 @@ def _parse_cell(data: Any, source: str | None) -> Cell:
     for i, item in enumerate(rlist):
         r = _parse_robot(item, rc.index(i))
         if r.name in seen:
-            raise rc.index(i).key("name").fail(
-                f"must be unique, got {r.name!r} (already used by robots[{seen[r.name]}])")
+            raise (
+                rc.index(i)
+                .key("name")
+                .fail(f"must be unique, got {r.name!r} (already used by robots[{seen[r.name]}])")
+            )
         seen[r.name] = i
         robots.append(r)
     return Cell(name, fld, tuple(robots), description, source)
@@ -618,16 +658,17 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
             hash(key)
         except TypeError:
             raise yaml.constructor.ConstructorError(
-                None, None, f"unhashable key {key!r}", key_node.start_mark) from None
+                None, None, f"unhashable key {key!r}", key_node.start_mark
+            ) from None
         if key in out:
             raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", key_node.start_mark)
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
         out[key] = loader.construct_object(value_node, deep=deep)
     return out
 
 
-_StrictLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
 def _yaml_error(src: str, err: yaml.YAMLError) -> InputError:
@@ -636,7 +677,10 @@ def _yaml_error(src: str, err: yaml.YAMLError) -> InputError:
     context = getattr(err, "context", None)
     detail = f"{context}, {problem}" if context and getattr(err, "problem_mark", None) else problem
     where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-    return InputError(" ".join(f"{src}: YAML syntax error{where}: {detail}".split()))
+    kind = (
+        "YAML error" if isinstance(err, yaml.constructor.ConstructorError) else "YAML syntax error"
+    )
+    return InputError(_one_line(f"{src}: {kind}{where}: {detail}"))
 
 
 def load_cell(path: str | Path) -> Cell:
@@ -657,4 +701,8 @@ def load_cell(path: str | Path) -> Cell:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
     except yaml.YAMLError as e:
         raise _yaml_error(src, e) from None
+    except RecursionError:
+        raise InputError(f"{src}: YAML error: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer literal longer than Python's digit limit
+        raise InputError(_one_line(f"{src}: YAML error: {e}")) from None
     return _parse_cell(data, src)
