@@ -327,6 +327,31 @@ class Robot:
                 out.append((np.clip(a, self.lower, self.upper), _ik.LABELS[code]))
         return out
 
+    def why_unreachable(self, T_tcp) -> str:
+        """Why a pose has no IK solution inside the limits, in words."""
+        T = np.asarray(T_tcp, dtype=float).reshape(1, 4, 4)
+        qs, ok = _ik.ik_base(self.kin, self.opw, T)
+        geo = self.opw
+        if not ok[0].any():
+            R6 = T[0, :3, :3] @ self.kin.R_tcp.T
+            W = T[0, :3, 3] - R6 @ self.kin.p_tcp + R6 @ geo.W6
+            return (
+                f"its wrist centre ({', '.join(f'{v:.3f}' for v in W)}) m is out of the arm's reach "
+                f"(upper arm {abs(geo.u):.3f} m, forearm {abs(geo.v):.3f} m)"
+            )
+        worst = []
+        for code in np.flatnonzero(ok[0]):
+            q = qs[0, code]
+            for j in range(6):
+                cands = [q[j] + 2 * np.pi * k for k in range(-2, 3)]
+                if not any(self.lower[j] - 1e-9 <= c <= self.upper[j] + 1e-9 for c in cands):
+                    worst.append(
+                        f"{_ik.LABELS[code]}: {self.joint_names[j]} = {math.degrees(q[j]):.1f} deg outside "
+                        f"[{math.degrees(self.lower[j]):.1f}, {math.degrees(self.upper[j]):.1f}] deg"
+                    )
+                    break
+        return f"all {int(ok[0].sum())} IK branches break a joint limit (" + "; ".join(worst[:3]) + ("; ..." if len(worst) > 3 else "") + ")"
+
     def ik_batch(self, T_tcp: np.ndarray):
         """Base IK solutions for many poses: ``q (N, 8, 6)``, ``ok (N, 8)`` (within limits,
         after trying the +-360 deg turn of each joint that allows it)."""

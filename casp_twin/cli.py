@@ -1,0 +1,246 @@
+"""The ``casp`` command line: parses, calls the library, prints.
+
+Exit codes: 0 success, 1 a valid question whose answer is "not possible", 2 bad input
+(one line on stderr naming the argument, the value and the rule).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CaspError, InfeasibleError, InputError, UnreachableError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises InputError instead of printing usage and exiting."""
+
+    def error(self, message):  # noqa: D401
+        raise InputError(f"{self.prog}: {message}")
+
+
+def _robot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", required=True, help="bundled robot name (kr1000_titan) or a path to a 6R URDF")
+    p.add_argument("--tool-link", default=None, help="link that carries the TCP (default: the chain's last link)")
+    p.add_argument("--tcp", default=None, help="TCP offset X,Y,Z [m] in the tool link frame (default 0,0,0)")
+    p.add_argument("--payload-mass", type=float, default=None, help="extra payload at the tool link [kg]")
+    p.add_argument("--payload-com", default=None, help="payload COM X,Y,Z [m] in the tool link frame")
+    p.add_argument("--no-counterbalance", action="store_true", help="leave a bundled robot's A2 balancer out")
+
+
+def _load(args):
+    from .poses import parse_numbers
+    from .robot import Payload, load_robot
+
+    tcp = parse_numbers(args.tcp, 3, "--tcp", " [m]") if args.tcp is not None else None
+    payload = None
+    if args.payload_mass is not None or args.payload_com is not None:
+        m = args.payload_mass if args.payload_mass is not None else 0.0
+        if not (math.isfinite(m) and m >= 0):
+            raise InputError(f"--payload-mass must be a finite number >= 0 kg, got {m}")
+        com = parse_numbers(args.payload_com, 3, "--payload-com", " [m]") if args.payload_com else [0.0, 0.0, 0.0]
+        payload = Payload(m, tuple(com))
+    return load_robot(args.robot, tool_link=args.tool_link, tcp=tcp, payload=payload, counterbalance=not args.no_counterbalance)
+
+
+def _pose_T(text: str):
+    from .poses import parse_numbers, pose_matrix
+
+    v = parse_numbers(text, 6, "--pose", " (X,Y,Z [m], A,B,C [deg])")
+    return pose_matrix(v[:3], v[3:]), v
+
+
+def _cap_objects(robot, res, branches=None) -> list[dict]:
+    from .poses import pose_dict
+
+    f_plus, f_minus, t_plus, t_minus = res.split()
+    lim = res.limiting
+
+    def joints(idx):
+        return [int(i) + 1 if i >= 0 else None for i in idx]
+
+    out = []
+    for i in range(res.q.shape[0]):
+        o = {
+            "q": [float(v) for v in res.q[i]],
+            "q_deg": [math.degrees(float(v)) for v in res.q[i]],
+            "tcp_pose": pose_dict(res.T[i]),
+            "f_plus": [float(v) for v in f_plus[i]],
+            "f_minus": [float(v) for v in f_minus[i]],
+            "t_plus": [float(v) for v in t_plus[i]],
+            "t_minus": [float(v) for v in t_minus[i]],
+            "limiting_joint": {
+                "f_plus": joints(lim[i, 0:3]),
+                "f_minus": joints(lim[i, 6:9]),
+                "t_plus": joints(lim[i, 3:6]),
+                "t_minus": joints(lim[i, 9:12]),
+            },
+            "gravity_torque": [float(v) for v in res.tau_g[i]],
+            "condition_number": float(res.cond[i]) if np.isfinite(res.cond[i]) else None,
+            "singular": bool(res.singular[i]),
+            "gravity_ok": bool(res.gravity_ok[i]),
+        }
+        if branches is not None:
+            o["branch"] = branches[i]
+        out.append(o)
+    return out
+
+
+def _print_cap_table(objs: list[dict], robot) -> None:
+    for o in objs:
+        head = "configuration"
+        if "branch" in o:
+            head += f" ({o['branch']})"
+        qd = ", ".join(f"{v:8.3f}" for v in o["q_deg"])
+        print(f"{head}: q = [{qd}] deg")
+        tp = o["tcp_pose"]
+        print(
+            "  TCP  xyz = [{}] m   abc = [{}] deg".format(
+                ", ".join(f"{v:.4f}" for v in tp["xyz"]), ", ".join(f"{v:.3f}" for v in tp["abc_deg"])
+            )
+        )
+        cn = o["condition_number"]
+        print(f"  condition number {cn:.1f}" if cn is not None else "  condition number inf", end="")
+        if o["singular"]:
+            print(f"  -> near-singular (bound {robot.cond_max:g}): reported as infeasible (0)")
+        else:
+            print()
+        if not o["gravity_ok"]:
+            print("  gravity alone exceeds a joint torque limit: nothing can be exerted")
+        print(f"  {'':4}{'+ [kN | kN*m]':>16}{'limit':>7}{'- [kN | kN*m]':>16}{'limit':>7}")
+        for k, ax in enumerate("xyz"):
+            lp, lm = o["limiting_joint"]["f_plus"][k], o["limiting_joint"]["f_minus"][k]
+            print(f"  f{ax}  {o['f_plus'][k] / 1e3:14.3f}  {_ax(lp):>5}  {o['f_minus'][k] / 1e3:14.3f}  {_ax(lm):>5}")
+        for k, ax in enumerate("abc"):
+            lp, lm = o["limiting_joint"]["t_plus"][k], o["limiting_joint"]["t_minus"][k]
+            print(f"  t{ax}  {o['t_plus'][k] / 1e3:14.3f}  {_ax(lp):>5}  {o['t_minus'][k] / 1e3:14.3f}  {_ax(lm):>5}")
+        print("  gravity torque [N*m]: " + ", ".join(f"{v:.1f}" for v in o["gravity_torque"]))
+
+
+def _ax(j):
+    return "-" if j is None else f"A{j}"
+
+
+def cmd_ik(args) -> int:
+    robot = _load(args)
+    T, _ = _pose_T(args.pose)
+    sols = robot.ik(T)
+    if not sols:
+        raise UnreachableError(f"--pose {args.pose}: must be reachable, but {robot.why_unreachable(T)}")
+    if args.json:
+        print(json.dumps([{"q": [float(v) for v in q], "branch": b} for q, b in sols], indent=1))
+    else:
+        for q, b in sols:
+            print(f"{b:18s} q = [" + ", ".join(f"{math.degrees(v):9.4f}" for v in q) + "] deg")
+    return 0
+
+
+def cmd_capacity(args) -> int:
+    from .poses import parse_numbers
+
+    robot = _load(args)
+    if (args.q is None) == (args.pose is None):
+        raise InputError("capacity: give exactly one of --q Q1,...,Q6 and --pose X,Y,Z,A,B,C")
+    branches = None
+    if args.q is not None:
+        q = parse_numbers(args.q, 6, "--q", " [deg]" if args.deg else " [rad]")
+        if args.deg:
+            q = [math.radians(v) for v in q]
+        res = robot.capacity(robot.check_q(q, what="--q"))
+    else:
+        T, _ = _pose_T(args.pose)
+        sols = robot.ik(T)
+        if not sols:
+            raise UnreachableError(f"--pose {args.pose}: must be reachable, but {robot.why_unreachable(T)}")
+        res = robot.capacity(np.array([s[0] for s in sols]))
+        branches = [s[1] for s in sols]
+    objs = _cap_objects(robot, res, branches)
+    if args.json:
+        print(json.dumps(objs[0] if args.q is not None else objs, indent=1))
+    else:
+        print(f"robot {robot.name}: limits [N*m] = " + ", ".join(f"{v:.0f}" for v in robot.tau_max))
+        _print_cap_table(objs, robot)
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .calibration import fit_calibration, read_measurements
+
+    robot = _load(args)
+    rows = read_measurements(args.measurements, robot)
+    result = fit_calibration(robot, rows, fit_tool_mass=args.fit_tool_mass, tool_mass0=args.tool_mass)
+    if args.out:
+        Path(args.out).write_text(result.to_yaml())
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=1))
+    else:
+        print(result.report())
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    return run_demo(args.cell, json_out=args.json)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="casp", description="casp-twin: computer aided specimen placement for robot-based component testing")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("ik", help="every inverse-kinematics solution of a TCP pose within the joint limits")
+    _robot_args(s)
+    s.add_argument("--pose", required=True, help="X,Y,Z,A,B,C (m, deg; KUKA ABC) in the robot's base frame")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_ik)
+
+    s = sub.add_parser("capacity", help="largest forces and torques per axis at a configuration or pose")
+    _robot_args(s)
+    s.add_argument("--q", default=None, help="Q1,...,Q6 joint angles (rad, or deg with --deg)")
+    s.add_argument("--pose", default=None, help="X,Y,Z,A,B,C (m, deg): every IK branch")
+    s.add_argument("--deg", action="store_true", help="--q is in degrees")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_capacity)
+
+    s = sub.add_parser("calibrate", help="fit joint effort scales (and tool mass) to measured forces")
+    _robot_args(s)
+    s.add_argument("measurements", help="CSV: q1..q6 [deg] or x,y,z,a,b,c [m, deg] (+ branch), component, force")
+    s.add_argument("--fit-tool-mass", action="store_true", help="also fit the tool mass [kg]")
+    s.add_argument("--tool-mass", type=float, default=None, help="starting tool mass [kg] (default: the model's)")
+    s.add_argument("--out", default=None, help="write the fitted parameters as YAML")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser("demo", help="the bundled demo: the paper's case study on the dual cell")
+    s.add_argument("--cell", default=None, help="cell YAML (default: scenes/dual_cell.yaml)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.func(args) or 0)
+    except InfeasibleError as e:
+        print(f"casp: {e}", file=sys.stderr)
+        return 1
+    except InputError as e:
+        print(f"casp: error: {e}", file=sys.stderr)
+        return 2
+    except CaspError as e:
+        print(f"casp: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("casp: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
