@@ -70,7 +70,7 @@ def read_measurements(path: str | Path, robot: Robot) -> list[Measurement]:
         if len(row) != len(header):
             raise InputError(f"{where}: row must have {len(header)} fields like the header, got {len(row)}")
 
-        def num(name, unit):
+        def num(name, unit, row=row, where=where):
             txt = row[col[name]].strip()
             try:
                 v = float(txt)
