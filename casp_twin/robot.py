@@ -434,3 +434,31 @@ def _default_link(model: URDFModel) -> str:
     from .urdf import default_tool_link
 
     return default_tool_link(model)
+
+
+def robot_for_placement(placement) -> Robot:
+    """The :class:`Robot` of a cell's robot entry (``casp_twin.cell.RobotPlacement``).
+
+    The cell's tool block replaces the model's tool: its mass and COM sit in the frame of
+    ``placement.tool_link`` (for bundled robots, default: the registry's ``tool_frame_link``)
+    and the TCP is ``tool.tcp`` in that frame.
+    """
+    base = load_robot(placement.model)
+    frame = placement.tool_link or base.tool_frame_link or base.tool_link
+    if frame not in base.model.links:
+        raise InputError(
+            f"robot {placement.name}: tool_link {frame!r} is not a link of {placement.model}; "
+            f"links are: {', '.join(base.model.links)}"
+        )
+    tool = placement.tool
+    r = replace(
+        base,
+        name=placement.name,
+        tool_link=frame,
+        tool_frame_link=frame,
+        tcp=tuple(float(v) for v in tool.tcp),
+        payload=Payload(float(tool.mass), tuple(float(v) for v in tool.com)),
+        home=tuple(float(v) for v in placement.home_q),
+    )
+    _ = r.chain
+    return r

@@ -42,7 +42,7 @@ robots:
       com_m: [0.0, 0.0, 0.20]  # ESTIMATE: tool-frame centre of mass, on the flange axis 0.20 m out
       tcp_m: [0.0, 0.0, 0.45]  # ESTIMATE: tool-frame TCP at the upper jaw's clamping point, 0.45 m out
     home_deg: [0, -90, 90, 0, 0, 0]  # ASSUMPTION: KUKA's standard HOME (A1..A6); the cell's own home is not published
-    tool_link: tcp             # ASSUMPTION: name of the URDF link the tool block overrides
+    tool_link: tool            # URDF link (urdf/kr1000_titan: the flange-mounted tool frame, z out of the flange) whose frame com_m and tcp_m are given in; the tool block replaces that link's mass
 
   - name: robot_2
     model: kr1000_titan  # paper section 2 (two KR1000 titan robots)
@@ -55,4 +55,4 @@ robots:
       com_m: [0.0, 0.0, 0.20]  # ESTIMATE: as robot_1
       tcp_m: [0.0, 0.0, 0.45]  # ESTIMATE: as robot_1
     home_deg: [0, -90, 90, 0, 0, 0]  # ASSUMPTION: KUKA's standard HOME (A1..A6)
-    tool_link: tcp             # ASSUMPTION: as robot_1
+    tool_link: tool            # as robot_1

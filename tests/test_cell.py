@@ -100,7 +100,7 @@ def test_bundled_cell_loads(cell: Cell) -> None:
     assert r2.base.xyz == (5.5, -0.8, 0.0) and r2.base.yaw == 0.0
     assert r1.tool.mass == 120.0
     assert r1.tool.com == (0.0, 0.0, 0.2) and r1.tool.tcp == (0.0, 0.0, 0.45)
-    assert r1.tool_link == "tcp"
+    assert r1.tool_link == "tool"
     np.testing.assert_allclose(r1.home_q, [0, -math.pi / 2, math.pi / 2, 0, 0, 0])
 
 
