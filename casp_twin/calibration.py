@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 from scipy.optimize import least_squares
 
+from . import kinematics as _kin
 from .errors import InputError
 from .poses import pose_matrix
 from .robot import Payload, Robot
@@ -239,17 +240,46 @@ def fit_calibration(robot: Robot, rows: list[Measurement], fit_tool_mass: bool =
         p, _ = predict(robot, rows, s, m)
         return np.concatenate([(p - meas) / fscale, prior * x[:6]])
 
-    x0 = np.zeros(7 if fit_tool_mass else 6)
-    if fit_tool_mass:
-        x0[6] = m0 if m0 > 0 else 1.0  # strictly inside the bounds, or least_squares stalls
-    lb = np.full_like(x0, -3.0)
-    ub = np.full_like(x0, 3.0)
+    lb = np.full(7 if fit_tool_mass else 6, -3.0)
+    ub = np.full_like(lb, 3.0)
     if fit_tool_mass:
         lb[6], ub[6] = 0.0, max(10 * m0, 1000.0)
-    sol = least_squares(resid, x0, bounds=(lb, ub), diff_step=1e-4, x_scale="jac")
+
+    def start(m):
+        """Smallest scales consistent with every row: each measured force must not break
+        any joint, so scale_j >= max over rows |g_j + F J^T d|_j / effort_j. Noise-free
+        data make this exact; it also puts never-limiting joints where the data bound them,
+        so the non-smooth min() of the capacity does not trap the fit."""
+        r = robot.with_tool(Payload(max(m, 0.0), _tool_com(robot)))
+        q = np.array([row.q for row in rows])
+        _, J, g = _kin.fk_jacobian_gravity(r.kin, q, np.asarray(r.gravity), need_fk=False)
+        if r.counterbalance is not None:
+            g = g + r.counterbalance.torque_offset(q)
+        d = np.zeros((len(rows), 6))
+        for i, row in enumerate(rows):
+            k = row.component
+            d[i, k % 6] = 1.0 if k < 6 else -1.0
+        tau = g + np.einsum("nij,ni->nj", J, d * meas[:, None])
+        need = np.abs(tau).max(axis=0) / r.tau_max
+        x = np.log(np.clip(need, np.exp(-3), np.exp(3)))
+        return np.concatenate([x, [m if m > 0 else 1.0]]) if fit_tool_mass else x
+
+    sol = None
+    m_guess = m0
+    for _ in range(2 if fit_tool_mass else 1):
+        x0 = start(m_guess)
+        sol = least_squares(resid, x0, bounds=(lb, ub), diff_step=1e-6, x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=2000)
+        m_guess = sol.x[6] if fit_tool_mass else m0
     s, m = unpack(sol.x)
     pred1, lim1 = predict(robot, rows, s, m)
-    ident = np.array([np.any(lim1 == j) for j in range(6)])
+    # identifiable: raising the joint's effort by 0.1 % raises some predicted row (a joint that
+    # only ties another one at the data's bound is not pinned down by the data)
+    ident = np.zeros(6, dtype=bool)
+    for j in range(6):
+        s_up = s.copy()
+        s_up[j] *= 1.001
+        p_up, _ = predict(robot, rows, s_up, m)
+        ident[j] = bool(np.any(p_up - pred1 > 1e-6 * np.maximum(pred1, 1.0)))
     return CalibrationResult(
         joint_names=robot.joint_names,
         effort_before=robot.tau_max.copy(),

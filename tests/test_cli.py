@@ -1,0 +1,123 @@
+"""The casp CLI: JSON keys and values against the library and hand checks; exit codes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import KR800
+
+from casp_twin.cli import main
+from casp_twin.poses import pose_matrix
+from casp_twin.robot import load_robot
+
+
+def run(capsys, *argv):
+    rc = main(list(argv))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_ik_json_solutions_reach_the_pose(capsys):
+    rc, out, err = run(capsys, "ik", "--robot", KR800, "--pose", "2.0,0.5,1.3,-90,0,180", "--json")
+    assert rc == 0, err
+    sols = json.loads(out)
+    assert len(sols) >= 2
+    r = load_robot(KR800)
+    T = pose_matrix([2.0, 0.5, 1.3], [-90, 0, 180])
+    for s in sols:
+        assert set(s) == {"q", "branch"}
+        np.testing.assert_allclose(r.fk(s["q"])[0], T, atol=1e-9)
+        assert s["branch"].split("-")[0] in ("front", "back")
+
+
+def test_capacity_q_json_keys_and_sign_convention(capsys):
+    rc, out, err = run(capsys, "capacity", "--robot", KR800, "--q", "0,-90,90,0,45,0", "--deg", "--json")
+    assert rc == 0, err
+    o = json.loads(out)
+    for k in ("q", "tcp_pose", "f_plus", "f_minus", "t_plus", "t_minus", "limiting_joint", "gravity_torque", "condition_number"):
+        assert k in o
+    assert set(o["limiting_joint"]) == {"f_plus", "f_minus", "t_plus", "t_minus"}
+    np.testing.assert_allclose(o["q"], np.radians([0, -90, 90, 0, 45, 0]))
+    assert all(v >= 0 for v in o["f_plus"] + o["t_plus"])
+    assert all(v <= 0 for v in o["f_minus"] + o["t_minus"])
+    # the same numbers as the library
+    r = load_robot(KR800)
+    res = r.capacity(np.radians([0, -90, 90, 0, 45, 0]))
+    np.testing.assert_allclose(o["f_plus"], res.cap[0, 0:3])
+    np.testing.assert_allclose(o["t_minus"], -res.cap[0, 9:12])
+    assert o["limiting_joint"]["f_plus"] == [int(j) + 1 for j in res.limiting[0, 0:3]]
+    np.testing.assert_allclose(o["tcp_pose"]["xyz"], r.fk(res.q)[0, :3, 3])
+    np.testing.assert_allclose(o["gravity_torque"], r.gravity_torque(res.q)[0])
+
+
+def test_capacity_pose_lists_every_branch(capsys):
+    rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--pose", "2.0,0.5,1.3,-90,0,180", "--json")
+    assert rc == 0
+    objs = json.loads(out)
+    rc2, out2, _ = run(capsys, "ik", "--robot", KR800, "--pose", "2.0,0.5,1.3,-90,0,180", "--json")
+    assert [o["branch"] for o in objs] == [s["branch"] for s in json.loads(out2)]
+
+
+def test_tcp_and_tool_link_options_move_the_tcp(capsys):
+    rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--q", "0,0,0,0,0,0", "--json", "--tool-link", "flange", "--tcp", "0.2,0,0")
+    assert rc == 0
+    o = json.loads(out)
+    # kr800 flange at q = 0 is at (3.0895, 0, 1.04) and world-aligned (x out of the flange)
+    np.testing.assert_allclose(o["tcp_pose"]["xyz"], [3.0895 + 0.2, 0.0, 1.04], atol=1e-9)
+
+
+def test_human_readable_table(capsys):
+    rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--q", "0,-90,90,0,45,0", "--deg")
+    assert rc == 0
+    assert "fz" in out and "limit" in out and "A" in out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["capacity", "--robot", KR800, "--q", "0,0,0,0,0"], "--q must be 6 comma-separated numbers"),
+        (["capacity", "--robot", KR800, "--q", "0,0,nan,0,0,0"], r"--q\[2\] must be finite"),
+        (["capacity", "--robot", KR800, "--q", "0,0,x,0,0,0"], r"--q\[2\] must be a number"),
+        (["capacity", "--robot", KR800, "--q", "0,0,3.0,0,0,0"], r"--q\[2\].*outside its range"),
+        (["capacity", "--robot", KR800], "exactly one of --q"),
+        (["ik", "--robot", KR800, "--pose", "9,0,1,0,0,0"], "must be reachable"),
+        (["ik", "--robot", "/nonexistent.urdf", "--pose", "1,0,1,0,0,0"], "no such URDF"),
+        (["ik", "--robot", KR800, "--pose", "1,0,1,0,0,0", "--tool-link", "nolink"], "tool link 'nolink' is not in the URDF"),
+        (["ik", "--robot", KR800, "--pose", "1,0,1,0,0,0", "--tcp", "1,2"], "--tcp must be 3"),
+        (["capacity", "--robot", KR800, "--q", "0,0,0,0,0,0", "--payload-mass", "-1"], "payload-mass must be a finite number >= 0"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_input_exit_2_one_line(capsys, argv, needle):
+    import re
+
+    rc, out, err = run(capsys, *argv)
+    assert rc == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert re.search(needle, lines[0]), lines[0]
+    assert "Traceback" not in err
+
+
+def test_malformed_urdf_and_missing_effort(capsys, tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot>")
+    rc, _, err = run(capsys, "ik", "--robot", str(bad), "--pose", "1,0,1,0,0,0")
+    assert rc == 2 and "not well-formed XML" in err
+    text = open(KR800).read().replace('effort="1.788E4" ', "")
+    noeff = tmp_path / "noeff.urdf"
+    noeff.write_text(text.replace('filename="meshes/', f'filename="{KR800.rsplit("/", 1)[0]}/meshes/'))
+    rc, _, err = run(capsys, "capacity", "--robot", str(noeff), "--q", "0,-1.5,1.5,0,0.5,0")
+    assert rc == 2 and "joint_2 has no effort limit" in err
+
+
+def test_degrees_flag(capsys):
+    rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--q", str(",".join(["0", "-1.5", "1.5", "0", "0.7", "0"])), "--json")
+    o_rad = json.loads(out)
+    rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--json", "--deg", "--q", ",".join(str(math.degrees(v)) for v in (0, -1.5, 1.5, 0, 0.7, 0)))
+    o_deg = json.loads(out)
+    np.testing.assert_allclose(o_rad["f_plus"], o_deg["f_plus"], rtol=1e-9)
