@@ -155,12 +155,12 @@ def derive_opw(kp: KinParams, source: str = "URDF", tol: float = 1e-6) -> OPWGeo
         c3, a2 = abs(perp), along
     opw = {
         "a1": float(P2.real),
-        "a2": float(a2),
+        "a2": float(-a2),  # OPW sign: negative when the wrist line is above axis 3 (KUKA: -0.065 m)
         "b": float(Wf[1]),
         "c1": float(P2.imag + np.dot(o_F, zF)),  # height of axis 2 above the base origin
         "c2": float(abs(u)),
         "c3": float(c3),
-        "c4": float(np.linalg.norm(p6 + R6 @ kp.p_tcp - W0)),
+        "c4": float(np.linalg.norm(p6 + R6 @ kp.p_tcp - W0)),  # wrist centre -> TCP (OPW: -> flange)
     }
     return OPWGeometry(R_F, o_F, s1, s2, s3, float(Wf[1]), P2, u, v, W6, B, s6, C56, opw)
 

@@ -1,0 +1,99 @@
+"""The bundled KR 1000 titan after calibration: the paper's reference numbers.
+
+References: paper Figure 3 (z = 1.30 m, A, B, C = -90, 0, 180 deg, pull along z: 0 to about
+35 kN, roughly circular around the robot, zero past the reach) and case study section 5
+(25 kN pull at robot_1's (0.50, 1.56, 1.30) m, tool mounted).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from casp_twin.cell import BUNDLED_CELL, load_cell
+from casp_twin.poses import pose_matrix
+from casp_twin.robot import load_robot, robot_for_placement
+from casp_twin.slices import compute_slice
+
+
+@pytest.fixture(scope="module")
+def titan():
+    return load_robot("kr1000_titan")
+
+
+@pytest.fixture(scope="module")
+def fig3(titan):
+    return compute_slice(titan, 1.30, (-90, 0, 180), "fz+", step=0.04)
+
+
+def test_registry_and_model(titan):
+    assert titan.joint_names == tuple(f"joint_{i}" for i in range(1, 7))
+    np.testing.assert_allclose(np.degrees(titan.lower), [-150, -130, -110, -350, -118, -350])
+    np.testing.assert_allclose(np.degrees(titan.upper), [150, 17.5, 145, 350, 118, 350])
+    opw = titan.opw.opw
+    # public OPW kinematics (shared/data/kr1000_titan.md); c4 here runs to the TCP (0.372 + 0.45)
+    for k, v in {"a1": 0.6, "a2": -0.065, "b": 0.0, "c1": 1.1, "c2": 1.4, "c3": 1.2}.items():
+        assert opw[k] == pytest.approx(v, abs=1e-9), k
+    assert titan.counterbalance is not None and titan.counterbalance.amplitude > 0
+
+
+def test_figure3_peak_is_about_35kN(fig3):
+    peak, (x, y) = fig3.peak()
+    assert peak == pytest.approx(35000, rel=0.03)
+    # highest where the arm is least stretched: the peak lies inside half the reach
+    assert math.hypot(x, y) < 1.6
+
+
+def test_figure3_zero_past_the_reach(fig3):
+    X, Y = np.meshgrid(fig3.x, fig3.y)
+    r = np.hypot(X, Y)
+    # wrist-centre reach 3.2018 m; the TCP hangs 0.822 m straight below the wrist centre
+    assert np.all(fig3.value[r > 3.25] == 0.0)
+    assert np.all(fig3.branch[r > 3.25] == -1)
+    assert fig3.value[(r > 1.0) & (r < 2.5)].min() >= 0.0
+
+
+def test_figure3_roughly_circular(fig3):
+    """Same radius, different azimuths (inside A1's +-150 deg): the same force within 5 %."""
+    X, Y = np.meshgrid(fig3.x, fig3.y)
+    r = np.hypot(X, Y)
+    az = np.degrees(np.arctan2(Y, X))
+    for r0 in (1.2, 1.8, 2.4):
+        ring = (np.abs(r - r0) < 0.03) & (np.abs(az) < 120)
+        vals = fig3.value[ring]
+        assert vals.size > 10
+        assert vals.min() > 0.95 * vals.max(), (r0, vals.min(), vals.max())
+    # and it falls towards the reach
+    ring = lambda r0: fig3.value[(np.abs(r - r0) < 0.03) & (np.abs(az) < 120)].mean()  # noqa: E731
+    assert ring(1.2) > ring(2.4) > ring(2.9) > 0
+
+
+def test_case_study_point_feasible_for_25kN_with_tool():
+    cell = load_cell(BUNDLED_CELL)
+    robot = robot_for_placement(cell.robot("robot_1"))
+    assert robot.payload.mass == pytest.approx(120.0)
+    T = pose_matrix([0.50, 1.56, 1.30], [-90, 0, 180])
+    sols = robot.ik(T)
+    assert sols
+    Q = np.array([s[0] for s in sols])
+    w = np.array([0, 0, 25000.0, 0, 0, 0])  # 25 kN pull: +z base = -z of the downward load frame
+    margin, lim, cond = robot.wrench_margin(Q, w)
+    assert margin.max() >= 1.0
+    # A3 limits there (the upper arm is almost vertical, so the A2 balancer hardly matters)
+    assert (lim[margin >= 1.0] == 2).all()
+
+
+def test_counterbalance_matters_when_stretched(titan):
+    from dataclasses import replace
+
+    T = pose_matrix([0.0, 2.7, 1.30], [-90, 0, 180])
+    Q = np.array([s[0] for s in titan.ik(T)])
+    with_cb = titan.capacity(Q).cap[:, 2].max()
+    without = replace(titan, counterbalance=None).capacity(Q).cap[:, 2].max()
+    assert with_cb > without + 1000.0
+
+
+def test_sixty_kN_is_infeasible_everywhere(fig3):
+    assert fig3.value.max() < 60000

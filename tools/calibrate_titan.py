@@ -1,0 +1,112 @@
+"""Calibrate the bundled KR 1000 titan's A1-A3 effort limits and A2 counterbalance to the paper.
+
+KUKA publishes no joint torques of the titan. The paper's Figure 3 (section 4.4) is the one
+quantitative reference: in the plane z = 1.30 m, tool orientation A, B, C = -90, 0, 180 deg,
+the pulling force along z peaks at about 35 kN. This script
+
+1. sizes the A2 counterbalance (ESTIMATE): a cosine torque model fitted exactly to the A2
+   holding torque of the arm with the tool mounted, forearm at HOME (A3 = +90 deg) and the
+   wrist pointing the tool down (A5 = +90 deg), so the balancer fully carries the arm in
+   that posture, as hydropneumatic balancers are designed to at a nominal posture;
+2. keeps the ratios of the A1-A3 effort estimates (urdf/kr1000_titan/params.yaml, KR 800
+   scaled by payload x reach) and finds by bisection the common scale that makes the peak of
+   the Figure 3 slice (best IK branch per point, 1 cm grid) equal to the target;
+3. leaves A4-A6 at their estimates: the vertical pull passes through the wrist centre, so the
+   slice cannot identify them;
+4. writes effort_nm and counterbalance into urdf/kr1000_titan/robot.yaml and prints the
+   case-study check (25 kN at robot_1's (0.50, 1.56, 1.30) m).
+
+    python tools/calibrate_titan.py [--target 35000] [--step 0.01] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from casp_twin.poses import pose_matrix  # noqa: E402
+from casp_twin.robot import Counterbalance, load_robot  # noqa: E402
+from casp_twin.slices import compute_slice  # noqa: E402
+
+REG = ROOT / "urdf" / "kr1000_titan" / "robot.yaml"
+Z, ABC = 1.30, (-90.0, 0.0, 180.0)
+
+
+def fit_counterbalance(robot) -> Counterbalance:
+    q2 = np.radians(np.linspace(-130.0, 17.5, 60))
+    Q = np.zeros((q2.size, 6))
+    Q[:, 1] = q2
+    Q[:, 2] = math.radians(90.0)
+    Q[:, 4] = math.radians(90.0)
+    g2 = robot.gravity_torque(Q)[:, 1]
+    A = np.column_stack([np.cos(q2), np.sin(q2)])
+    (cc, ss), *_ = np.linalg.lstsq(A, g2, rcond=None)
+    # g2 = R cos(q2 - phi); the balancer removes exactly that: offset = -R cos(q2 - phi)
+    R, phi = math.hypot(cc, ss), math.atan2(ss, cc)
+    return Counterbalance(joint=1, amplitude=R, phase=(phi + math.pi + math.pi) % (2 * math.pi) - math.pi)
+
+
+def slice_peak(robot, step: float):
+    sl = compute_slice(robot, Z, ABC, "fz+", step=step, extent=3.4)
+    peak, at = sl.peak()
+    return peak, at, sl.value
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--target", type=float, default=35000.0, help="peak pulling force of the Figure 3 slice [N]")
+    ap.add_argument("--step", type=float, default=0.01, help="grid step [m]")
+    ap.add_argument("--write", action="store_true", help="write the result into urdf/kr1000_titan/robot.yaml")
+    a = ap.parse_args(argv)
+
+    base = load_robot("kr1000_titan", counterbalance=False)
+    est = np.asarray(base.chain.effort, dtype=float)  # the URDF's estimates
+    base = base.with_efforts(efforts=est)
+    cb = fit_counterbalance(base)
+    print(f"A2 counterbalance: amplitude {cb.amplitude:.1f} N*m, phase {math.degrees(cb.phase):.3f} deg (ESTIMATE)")
+
+    def robot_with(k):
+        eff = est.copy()
+        eff[:3] *= k
+        return base.with_efforts(efforts=eff, counterbalance=cb)
+
+    lo, hi = 0.2, 10.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        peak, _, _ = slice_peak(robot_with(mid), a.step)
+        lo, hi = (mid, hi) if peak < a.target else (lo, mid)
+        if hi - lo < 2e-5:
+            break
+    k = 0.5 * (lo + hi)
+    robot = robot_with(k)
+    peak, at, _ = slice_peak(robot, a.step)
+    eff = robot.tau_max
+    print(f"A1-A3 scale on the estimates: {k:.5f}")
+    print("effort limits [N*m]: " + ", ".join(f"{v:.0f}" for v in eff))
+    print(f"Figure 3 slice peak: {peak:.0f} N at ({at[0]:.2f}, {at[1]:.2f}) m")
+    Tc = pose_matrix([0.50, 1.56, Z], ABC)
+    w = np.array([0, 0, 25000.0, 0, 0, 0])
+    for q, b in robot.ik(Tc, turns=False):
+        m, j, c = robot.wrench_margin(q, w)
+        print(f"case study {b}: q = {np.degrees(q).round(2).tolist()} deg, margin for 25 kN = {m[0]:.3f} (A{j[0] + 1})")
+    if a.write:
+        text = REG.read_text()
+        eff_line = "effort_nm: [" + ", ".join(f"{v:.0f}" for v in eff) + "]"
+        text = re.sub(r"^effort_nm:.*$", eff_line + "  # CALIBRATED by tools/calibrate_titan.py (A1-A3), A4-A6 ESTIMATE", text, flags=re.M)
+        text = re.sub(r"^  amplitude_nm:.*$", f"  amplitude_nm: {cb.amplitude:.1f}  # ESTIMATE: fitted by tools/calibrate_titan.py", text, flags=re.M)
+        text = re.sub(r"^  phase_deg:.*$", f"  phase_deg: {math.degrees(cb.phase):.4f}  # ESTIMATE: fitted by tools/calibrate_titan.py", text, flags=re.M)
+        REG.write_text(text)
+        print(f"wrote {REG.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
