@@ -189,6 +189,90 @@ def cmd_demo(args) -> int:
     return run_demo(args.cell, json_out=args.json)
 
 
+def cmd_map_heatmap(args) -> int:
+    """A Figure 3 style heatmap of one slice of a sampling spec, computed on demand."""
+    import time
+
+    from .heatmap import (
+        compute_slice_direction,
+        load_slice_spec,
+        render_heatmap,
+        slice_extent,
+        tool_direction,
+        write_csv,
+    )
+    from .ik import LABELS
+    from .poses import parse_numbers
+    from .robot import load_robot
+    from .slices import compute_slice
+    from .statics import COMPONENTS
+
+    src = str(args.spec)
+    if src.lower().endswith((".sqlite", ".sqlite3", ".db")):
+        raise InputError(f"{src}: prebuilt maps are not supported yet: use a slice spec (e.g. scenes/maps/figure3.yaml)")
+    spec = load_slice_spec(src)
+    if args.z is not None:
+        z = parse_numbers(args.z, 1, "--z", " [m]")[0]
+    elif len(spec.heights) == 1:
+        z = spec.heights[0]
+    else:
+        raise InputError(f"{src}: heights_m lists {len(spec.heights)} heights; choose one with --z")
+    if args.abc is not None:
+        abc = tuple(parse_numbers(args.abc, 3, "--abc", " (A,B,C [deg])"))
+    elif len(spec.orientations) == 1:
+        abc = spec.orientations[0]
+    else:
+        raise InputError(f"{src}: orientations_deg lists {len(spec.orientations)}; choose one with --abc A,B,C")
+    component = args.component if args.component is not None else spec.component
+    if component not in COMPONENTS:
+        raise InputError(f"--component must be one of {' '.join(COMPONENTS)}, got {component!r}")
+    step = spec.step
+    if args.step is not None:
+        step = parse_numbers(args.step, 1, "--step", " [m]")[0]
+        if not step > 0:
+            raise InputError(f"--step must be > 0 m, got {args.step}")
+    branches = spec.branches
+    if args.branch != "best":
+        if args.branch not in LABELS:
+            raise InputError(f"--branch must be 'best' or a branch label ({', '.join(LABELS)}), got {args.branch!r}")
+        if branches is not None and args.branch not in branches:
+            raise InputError(f"--branch {args.branch} is excluded by the spec's filters.branches ({', '.join(branches)})")
+        branches = (args.branch,)
+    robot = load_robot(spec.robot)
+    cell, name = spec.load_cell()
+    extent = slice_extent(robot, abc, spec.workspace, step)
+    if extent / step > 5000:
+        raise InputError(f"--step {step:g} m is too fine for a {extent:.2f} m half-width (at most 5000 points per half-axis)")
+    t0 = time.perf_counter()
+    if args.frame == "base":
+        sl = compute_slice(robot, z, abc, component, step=step, extent=extent, branches=branches)
+    else:
+        d = tool_direction(component, abc)
+        sl = compute_slice_direction(robot, z, abc, d, step=step, extent=extent, branches=branches, component=component)
+    dt = time.perf_counter() - t0
+    peak, (px, py) = sl.peak()
+    unit, scale = ("kN*m", 1e3) if component.startswith("t") else ("kN", 1e3)
+    iy, ix = int(np.argmin(np.abs(sl.y - py))), int(np.argmin(np.abs(sl.x - px)))
+    lj = int(sl.limiting[iy, ix])
+    print(
+        f"{robot.name}: z = {z:g} m, A, B, C = {abc[0]:g}, {abc[1]:g}, {abc[2]:g} deg, {component} ({args.frame} frame), "
+        f"{sl.x.size} x {sl.y.size} points at {step:g} m in {dt:.1f} s"
+    )
+    if peak > 0:
+        print(
+            f"peak {peak / scale:.2f} {unit} at (x, y) = ({px:.3f}, {py:.3f}) m (base frame), "
+            f"branch {sl.branch_label(iy, ix)}, limited by {_ax(lj + 1 if lj >= 0 else None)}"
+        )
+    else:
+        print("peak 0: nothing reachable with this capacity on the slice")
+    render_heatmap(sl, robot, args.out, cell=cell, robot_name=name, frame=args.frame)
+    print(f"wrote {args.out}")
+    if args.csv:
+        write_csv(sl, args.csv)
+        print(f"wrote {args.csv}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="casp", description="casp-twin: computer aided specimen placement for robot-based component testing")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -220,6 +304,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cell", default=None, help="cell YAML (default: scenes/dual_cell.yaml)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("map", help="capacity maps: heatmaps of slices (paper Figure 3)")
+    msub = s.add_subparsers(dest="map_cmd", required=True, parser_class=_Parser)
+    h = msub.add_parser("heatmap", help="a Figure 3 style heatmap of one (z, A, B, C) slice, computed on demand")
+    h.add_argument("spec", metavar="SPEC", help="slice spec YAML (e.g. scenes/maps/figure3.yaml); prebuilt .sqlite maps: not yet")
+    h.add_argument("--z", default=None, help="height Z [m] in the robot base frame (default: the spec's)")
+    h.add_argument("--abc", default=None, help="tool orientation A,B,C [deg] (default: the spec's)")
+    h.add_argument("--component", default=None, help="fx+ fy+ fz+ ta+ tb+ tc+ fx- ... tc- (default: the spec's)")
+    h.add_argument("--frame", default="base", choices=("base", "tool"), help="axes of --component (default base)")
+    h.add_argument("--branch", default="best", help="'best' (default) or one IK branch label, e.g. front-up-noflip")
+    h.add_argument("--step", default=None, help="grid step [m] (default: the spec's)")
+    h.add_argument("--out", required=True, help="PNG to write")
+    h.add_argument("--csv", default=None, help="also write the grid as CSV: x,y,value,branch,limiting_joint")
+    h.set_defaults(func=cmd_map_heatmap)
     return p
 
 

@@ -1,0 +1,498 @@
+"""Figure 3 style heatmaps of a capacity slice (paper section 4.4).
+
+Everything here takes a :class:`casp_twin.slices.Slice`, wherever it came from: today an
+on-demand slice (:func:`casp_twin.slices.compute_slice`, or :func:`compute_slice_direction`
+for a component in the tool frame), later a slice read out of a prebuilt map.
+
+* :func:`load_slice_spec` reads a sampling spec (``scenes/maps/figure3.yaml``; the format is
+  documented in that file's header).
+* :func:`render_heatmap` draws the capacity [kN] and the limiting joint side by side.
+* :func:`write_csv` writes the grid as ``x,y,value,branch,limiting_joint``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .cell import (
+    _Ctx,
+    _mapping,
+    _number,
+    _show,
+    _StrictLoader,
+    _string,
+    _type_name,
+    _vector,
+    _yaml_error,
+)
+from .errors import InputError
+from .ik import LABELS
+from .poses import pose_matrix
+from .slices import Slice
+from .statics import COMPONENTS
+
+__all__ = [
+    "SliceSpec",
+    "compute_slice_direction",
+    "load_slice_spec",
+    "reach_circle",
+    "render_heatmap",
+    "slice_extent",
+    "tool_direction",
+    "write_csv",
+]
+
+# --------------------------------------------------------------------------- the spec
+
+_SPEC_REQ = ("robot", "heights_m", "orientations_deg", "step_m", "workspace")
+_SPEC_OPT = ("cell", "component", "filters")
+_CELL_REQ, _CELL_OPT = ("file",), ("robot",)
+_FILTER_OPT = ("branches",)
+
+
+@dataclass(frozen=True)
+class SliceSpec:
+    """A validated sampling spec (SI inside: m; orientations stay in deg as KUKA A, B, C).
+
+    ``workspace`` is ``"reach"`` or a half-width [m]; ``branches`` is None for all branches.
+    ``cell_file`` is resolved against the spec file's directory.
+    """
+
+    source: str
+    robot: str
+    heights: tuple[float, ...]
+    orientations: tuple[tuple[float, float, float], ...]
+    component: str
+    step: float
+    workspace: str | float
+    branches: tuple[str, ...] | None = None
+    cell_file: Path | None = None
+    cell_robot: str | None = None
+
+    def load_cell(self):
+        """The cell and the name of its robot (``(None, None)`` without a cell)."""
+        if self.cell_file is None:
+            return None, None
+        from .cell import load_cell
+
+        cell = load_cell(self.cell_file)
+        c = _Ctx(self.source, "cell.robot")
+        name = self.cell_robot
+        if name is None:
+            if len(cell.robots) != 1:
+                raise c.fail(
+                    f"is required: the cell {self.cell_file} has robots {', '.join(cell.robot_names)}"
+                )
+            name = cell.robots[0].name
+        if name not in cell.robot_names:
+            raise c.fail(
+                f"must be a robot of {self.cell_file} ({', '.join(cell.robot_names)}), got {name!r}"
+            )
+        model = cell.robot(name).model
+        if model != self.robot:
+            raise c.fail(f"must be a {self.robot} (the spec's robot), got {name!r}, a {model}")
+        return cell, name
+
+
+def _positive(value, ctx: _Ctx, unit: str) -> float:
+    v = _number(value, ctx, unit)
+    if not v > 0:
+        raise ctx.fail(f"must be > 0 {unit}, got {_show(value)}")
+    return v
+
+
+def _list(value, ctx: _Ctx, what: str) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise ctx.fail(f"must be a list of {what}, got {_show(value)} ({_type_name(value)})")
+    if not value:
+        raise ctx.fail(f"must list at least one of {what}, got an empty list")
+    return list(value)
+
+
+def load_slice_spec(path: str | Path) -> SliceSpec:
+    """Read and validate a sampling spec; every problem is a one-line :class:`InputError`
+    ``<file>: <field> <rule>, got <value>``."""
+    src = str(path)
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{src}: slice spec file not found")
+    if p.is_dir():
+        raise InputError(f"{src}: is a directory, expected a slice spec YAML file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"{src}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise InputError(f"{src}: cannot read slice spec: {e.strerror or e}") from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise _yaml_error(src, e) from None
+    root = _Ctx(src, "")
+    if not isinstance(data, dict):
+        what = "an empty document" if data is None else f"{_show(data)} ({_type_name(data)})"
+        raise root.fail(
+            f"a slice spec must be a mapping with keys {', '.join(_SPEC_REQ)}; got {what}"
+        )
+    d = _mapping(data, root, _SPEC_REQ, _SPEC_OPT)
+    robot = _string(d["robot"], root.key("robot"))
+
+    hc = root.key("heights_m")
+    heights = tuple(
+        _number(v, hc.index(i), "m") for i, v in enumerate(_list(d["heights_m"], hc, "heights [m]"))
+    )
+    oc = root.key("orientations_deg")
+    orients = tuple(
+        _vector(v, oc.index(i), 3, "deg")
+        for i, v in enumerate(_list(d["orientations_deg"], oc, "[A, B, C] [deg]"))
+    )
+    component = d.get("component", "fz+")
+    if component not in COMPONENTS:
+        raise root.key("component").fail(
+            f"must be one of {' '.join(COMPONENTS)}, got {_show(component)}"
+        )
+    step = _positive(d["step_m"], root.key("step_m"), "m")
+    ws = d["workspace"]
+    if isinstance(ws, str):
+        if ws != "reach":
+            raise root.key("workspace").fail(
+                f"must be 'reach' or a half-width > 0 m, got {_show(ws)}"
+            )
+        workspace: str | float = "reach"
+    else:
+        workspace = _positive(ws, root.key("workspace"), "m")
+    if workspace != "reach" and workspace / step > 5000:
+        raise root.key("step_m").fail(
+            f"must give at most 5000 points per half-axis, got {workspace:g} m / {step:g} m"
+        )
+
+    branches = None
+    if d.get("filters") is not None:
+        fc = root.key("filters")
+        f = _mapping(d["filters"], fc, (), _FILTER_OPT)
+        b = f.get("branches", "all")
+        bc = fc.key("branches")
+        if b != "all":
+            items = _list(b, bc, "branch labels (or 'all')")
+            for i, lab in enumerate(items):
+                if lab not in LABELS:
+                    raise bc.index(i).fail(
+                        f"must be a branch label ({', '.join(LABELS)}), got {_show(lab)}"
+                    )
+            branches = tuple(items)
+
+    cell_file = cell_robot = None
+    if d.get("cell") is not None:
+        cc = root.key("cell")
+        c = _mapping(d["cell"], cc, _CELL_REQ, _CELL_OPT)
+        cell_file = p.parent / _string(c["file"], cc.key("file"))
+        if not cell_file.is_file():
+            raise cc.key("file").fail(
+                f"must name an existing cell file (relative to the spec), got {_show(c['file'])}"
+            )
+        if "robot" in c:
+            cell_robot = _string(c["robot"], cc.key("robot"), identifier=True)
+    return SliceSpec(
+        src, robot, heights, orients, component, step, workspace, branches, cell_file, cell_robot
+    )
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _tcp_offset_xy(robot, abc_deg) -> np.ndarray:
+    """Horizontal offset TCP - wrist centre [m] (base frame) at a fixed tool orientation."""
+    R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
+    R6 = R @ robot.kin.R_tcp.T
+    return (R6 @ (np.asarray(robot.kin.p_tcp) - np.asarray(robot.opw.W6)))[:2]
+
+
+def reach_circle(robot, abc_deg) -> tuple[np.ndarray, float]:
+    """Where the TCP can be at all, in x-y, for the tool orientation ``abc_deg``: a circle.
+
+    Radius: the wrist centre's reach about axis 1, ``a1 + c2 + sqrt(c3^2 + a2^2)``; centre:
+    axis 1 shifted by the (constant) horizontal offset of the TCP from the wrist centre
+    (zero when the tool points straight down, as in Figure 3).
+    """
+    o = robot.opw.opw
+    r = abs(o["a1"]) + abs(o["c2"]) + math.hypot(o["c3"], o["a2"])
+    centre = np.asarray(robot.opw.o_F, dtype=float)[:2] + _tcp_offset_xy(robot, abc_deg)
+    return centre, float(r)
+
+
+def slice_extent(robot, abc_deg, workspace="reach", step: float = 0.01) -> float:
+    """Half-width [m] of the square grid: ``workspace`` if a number, else just past the reach."""
+    if workspace != "reach":
+        return float(workspace)
+    c, r = reach_circle(robot, abc_deg)
+    return float(np.max(np.abs(c)) + r + max(0.05, 2 * step))
+
+
+def tool_direction(component: str, abc_deg) -> np.ndarray:
+    """Unit wrench (6,) in base axes of a component given in the tool frame.
+
+    ``fx+`` of the tool frame is the force along ``R_tool @ e_x``; ``ta+`` the torque about it.
+    """
+    if component not in COMPONENTS:
+        raise InputError(f"component must be one of {' '.join(COMPONENTS)}, got {component!r}")
+    k = COMPONENTS.index(component)
+    sign = 1.0 if k < 6 else -1.0
+    k %= 6
+    R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
+    d = np.zeros(6)
+    part = slice(0, 3) if k < 3 else slice(3, 6)
+    d[part] = sign * R[:, k % 3]
+    return d
+
+
+# --------------------------------------------------------------------------- slices
+
+
+def compute_slice_direction(
+    robot,
+    z: float,
+    abc_deg,
+    direction6,
+    step: float = 0.01,
+    extent: float | None = None,
+    branches: tuple[str, ...] | None = None,
+    chunk: int = 65536,
+    component: str = "dir",
+) -> Slice:
+    """Capacity along an arbitrary unit wrench ``direction6`` (base axes, at the TCP) over a
+    square grid; as :func:`casp_twin.slices.compute_slice`, the best IK branch per point.
+
+    The capacity along d is the margin of the unit wrench d (``robot.wrench_margin``): the
+    largest s with s*d feasible. ``component`` only labels the returned slice.
+    """
+    d = np.asarray(direction6, dtype=float).reshape(-1)
+    if d.shape != (6,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0:
+        raise InputError(f"direction6 must be 6 finite numbers, not all 0, got {d.tolist()}")
+    d = d / np.linalg.norm(d)
+    if not (np.isfinite(step) and step > 0):
+        raise InputError(f"step must be > 0 m, got {step}")
+    if extent is None:
+        extent = slice_extent(robot, abc_deg, "reach", step)
+    n = int(np.floor(extent / step + 1e-9))
+    xs = np.arange(-n, n + 1) * step
+    ys = xs.copy()
+    X, Y = np.meshgrid(xs, ys)
+    P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))])
+    allowed = np.ones(8, dtype=bool)
+    if branches:
+        bad = [b for b in branches if b not in LABELS]
+        if bad:
+            raise InputError(
+                f"branch {bad[0]!r} is not a branch label; labels are: {', '.join(LABELS)}"
+            )
+        allowed = np.array([lab in branches for lab in LABELS])
+    val = np.zeros(P.shape[0])
+    br = np.full(P.shape[0], -1)
+    lim = np.full(P.shape[0], -1)
+    qbest = np.full((P.shape[0], 6), np.nan)
+    R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
+    for s in range(0, P.shape[0], chunk):
+        e = min(s + chunk, P.shape[0])
+        T = np.tile(np.eye(4), (e - s, 1, 1))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = P[s:e]
+        qs, ok = robot.ik_batch(T)
+        ok &= allowed[None, :]
+        if not ok.any():
+            continue
+        m, j, _ = robot.wrench_margin(qs[ok], d, check=False)
+        v = np.full(ok.shape, -1.0)
+        v[ok] = np.where(np.isfinite(m), m, 0.0)
+        lj = np.full(ok.shape, -1)
+        lj[ok] = j
+        b = np.argmax(v, axis=1)
+        rows = np.arange(e - s)
+        best = v[rows, b]
+        reach = best >= 0
+        val[s:e] = np.where(reach, np.maximum(best, 0.0), 0.0)
+        br[s:e] = np.where(reach, b, -1)
+        lim[s:e] = np.where(reach, lj[rows, b], -1)
+        qbest[s:e][reach] = qs[rows, b][reach]
+    shape = X.shape
+    return Slice(
+        float(z),
+        tuple(float(a) for a in abc_deg),
+        component,
+        xs,
+        ys,
+        val.reshape(shape),
+        br.reshape(shape),
+        lim.reshape(shape),
+        qbest.reshape(shape + (6,)),
+    )
+
+
+# --------------------------------------------------------------------------- output
+
+
+def write_csv(sl: Slice, path: str | Path) -> None:
+    """``x,y,value,branch,limiting_joint`` per grid point, rows by y then x.
+
+    x, y: base frame [m]; value [N or N*m] (0 where unreachable); branch: IK branch label
+    (empty where unreachable); limiting_joint: 1..6 (empty where none).
+    """
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y", "value", "branch", "limiting_joint"])
+        for iy, y in enumerate(sl.y):
+            for ix, x in enumerate(sl.x):
+                b = int(sl.branch[iy, ix])
+                j = int(sl.limiting[iy, ix])
+                w.writerow(
+                    [
+                        f"{float(x):.6f}",
+                        f"{float(y):.6f}",
+                        repr(float(sl.value[iy, ix])),
+                        LABELS[b] if b >= 0 else "",
+                        j + 1 if j >= 0 else "",
+                    ]
+                )
+
+
+_JOINT_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
+_UNREACHABLE = "#bdbdbd"
+_NO_CAPACITY = "#000000"
+
+
+def _field_outline(cell, robot_name) -> np.ndarray:
+    f = cell.field
+    corners = np.array(
+        [[0, 0], [f.length, 0], [f.length, f.width], [0, f.width], [0, 0]], dtype=float
+    )
+    pts = np.column_stack([corners, np.full(5, f.surface_z)])
+    return cell.cell_to_base(robot_name, pts)[:, :2]
+
+
+def render_heatmap(
+    sl: Slice, robot, out_png, cell=None, robot_name=None, frame: str = "base", dpi: int = 110
+):
+    """Draw ``sl`` like the paper's Figure 3 and save it as a PNG.
+
+    Left: the capacity in kN (kN*m for torques) with a colour bar (viridis, 0 dark purple to
+    the peak in yellow), x, y in m in the robot base frame, the base, the reach circle and,
+    with ``cell`` (and ``robot_name``, default the cell's first robot), the clamping-field
+    outline. Right: the joint that limits the capacity. ``frame`` says in which frame the
+    slice's component is expressed (for the labels only).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Circle, Patch
+
+    if frame not in ("base", "tool"):
+        raise InputError(f"frame must be 'base' or 'tool', got {frame!r}")
+    is_torque = sl.component[:1] == "t"
+    unit = "kN*m" if is_torque else "kN"
+    kval = sl.value / 1e3
+    peak, (px, py) = sl.peak()
+    step = float(sl.x[1] - sl.x[0]) if sl.x.size > 1 else 1.0
+    ext = (sl.x[0] - step / 2, sl.x[-1] + step / 2, sl.y[0] - step / 2, sl.y[-1] + step / 2)
+    centre, radius = reach_circle(robot, sl.abc_deg)
+    outline = None
+    if cell is not None:
+        name = robot_name or cell.robots[0].name
+        outline = _field_outline(cell, name)
+
+    fig, axes = plt.subplots(1, 2, figsize=(13.5, 6.4), constrained_layout=True)
+    ax = axes[0]
+    im = ax.imshow(
+        kval,
+        origin="lower",
+        extent=ext,
+        cmap="viridis",
+        vmin=0.0,
+        vmax=max(peak / 1e3, 1e-9),
+        interpolation="nearest",
+    )
+    cb = fig.colorbar(im, ax=ax, shrink=0.9)
+    comp = f"{sl.component} ({frame} frame)"
+    cb.set_label(f"capacity {comp} [{unit}]")
+    ax.set_title(f"capacity {comp} [{unit}]")
+
+    ax2 = axes[1]
+    codes = np.where(sl.branch < 0, 0, np.where(sl.limiting < 0, 1, sl.limiting + 2))
+    cmap = ListedColormap([_UNREACHABLE, _NO_CAPACITY, *_JOINT_COLOURS])
+    ax2.imshow(
+        codes,
+        origin="lower",
+        extent=ext,
+        cmap=cmap,
+        norm=BoundaryNorm(np.arange(-0.5, 8.5), cmap.N),
+        interpolation="nearest",
+    )
+    ax2.set_title("joint that limits the capacity")
+    handles = [
+        Patch(color=_JOINT_COLOURS[j], label=f"A{j + 1}")
+        for j in range(6)
+        if np.any(sl.limiting == j)
+    ]
+    if np.any((sl.branch >= 0) & (sl.limiting < 0)):
+        handles.append(Patch(color=_NO_CAPACITY, label="0 (singular / gravity)"))
+    handles.append(Patch(color=_UNREACHABLE, label="unreachable"))
+
+    for a, light in ((ax, True), (ax2, False)):
+        col = "white" if light else "black"
+        a.add_patch(
+            Circle(
+                tuple(centre),
+                radius,
+                fill=False,
+                ls="--",
+                lw=1.0,
+                color=col,
+                label=f"reach (wrist centre) {radius:.2f} m",
+            )
+        )
+        a.plot([0], [0], marker="+", ms=14, mew=2, color="red", ls="none", label="robot base")
+        if outline is not None:
+            a.plot(
+                outline[:, 0],
+                outline[:, 1],
+                color="magenta" if light else "black",
+                lw=1.8,
+                label="clamping field",
+            )
+        a.plot(
+            [px],
+            [py],
+            marker="*",
+            ms=12,
+            color="red",
+            mec="white",
+            ls="none",
+            label=f"peak {peak / 1e3:.1f} {unit}",
+        )
+        a.set_xlabel("x [m] (robot base frame)")
+        a.set_ylabel("y [m] (robot base frame)")
+        a.set_aspect("equal")
+        pad = 0.15  # so that an outline on the grid's edge stays visible
+        a.set_xlim(ext[0] - pad, ext[1] + pad)
+        a.set_ylim(ext[2] - pad, ext[3] + pad)
+        a.grid(True, lw=0.3, alpha=0.4, color=col)
+    ax.legend(loc="lower left", fontsize=8, framealpha=0.8)
+    ax2.legend(
+        handles=handles + ax2.get_legend_handles_labels()[0],
+        loc="lower left",
+        fontsize=8,
+        framealpha=0.8,
+    )
+    A, B, C = sl.abc_deg
+    fig.suptitle(
+        f"{robot.name}: z = {sl.z:.2f} m, A, B, C = {A:g}, {B:g}, {C:g} deg, {comp}: "
+        f"peak {peak / 1e3:.1f} {unit} at (x, y) = ({px:.2f}, {py:.2f}) m"
+    )
+    fig.savefig(out_png, dpi=dpi)
+    plt.close(fig)
