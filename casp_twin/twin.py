@@ -1,0 +1,537 @@
+"""Digital twin of the cell in PyBullet: the only module that imports ``pybullet``.
+
+The twin is an independent reference for the numpy kernels (FK, Jacobian, gravity torques)
+and, later, a collision checker. Its *world frame* is the cell frame; each robot stands at
+its base pose ``T_world_base`` (the pose of its URDF root link). Every query that takes a
+robot name answers in that robot's *base frame*, like the kernels do.
+
+PyBullet facts this module relies on, each checked by ``tests/test_twin_reference.py``
+(pybullet 3.2.7):
+
+- ``loadURDF(basePosition, baseOrientation)`` places the URDF root *link* frame, but
+  PyBullet's base frame is the root link's *inertial* frame (``getBasePositionAndOrientation``
+  and ``getDynamicsInfo(body, -1)[3:5]``).
+- ``calculateJacobian`` returns its rows in the axes of that base inertial frame, not the
+  world's; ``calculateInverseDynamics`` reads the world gravity vector as if it were given in
+  that frame, i.e. it ignores the base orientation. Both are converted here.
+- ``calculateJacobian``'s ``localPosition`` is measured from the URDF *link frame* origin,
+  not from the link's centre of mass as the PyBullet quickstart guide says (the style note
+  is right about that), but along the axes of the link's *inertial* frame (its
+  ``<inertial><origin rpy>``), not the link frame's (which neither says). Measured on the
+  KR 800 with ``tool0``'s inertial moved to xyz (0.1, -0.2, 0.3) and turned by rpy
+  (0.4, 0.5, 0.6): ``localPosition=p`` gives the Jacobian of the point
+  ``o_link + R_inertial p`` to 4e-15, and misses ``o_link + R_link p`` by 0.15 and
+  ``com + R_inertial p`` by 0.33 (also ``link_3``, COM 0.25 m off its frame:
+  ``localPosition=[0, 0, 0]`` is the link-frame origin, 0.23 off the COM's Jacobian). So the
+  twin passes ``R_link_inertial^T tcp``; for the KUKA URDFs, whose frame links have identity
+  inertial frames, that is ``tcp`` itself.
+- ``getLinkState(..., computeForwardKinematics=True)``: the link frame ``[4], [5]`` is
+  rounded to float precision (up to 4e-7 m / 5e-7 against the kernels, measured), the COM
+  frame ``[0], [1]`` and the local inertial frame ``[2], [3]`` are double; composing those
+  gives the link frame to 1e-14 (:meth:`Twin.tcp_pose` ``exact``).
+- Joint positions etc. go to ``calculateJacobian`` / ``calculateInverseDynamics`` as Python
+  lists of floats: numpy arrays crash the process.
+- A link without ``<inertial>`` gets 1 kg (the kernels: 0 kg), so such links get a 1e-6 kg
+  placeholder in a temporary copy of the URDF.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from .errors import InputError, ModelError
+from .robot import Payload, Robot, robot_for_placement
+from .urdf import make_transform, subtree_links
+
+GRAVITY_WORLD = (0.0, 0.0, -9.81)  # [m/s^2], cell frame z up
+MASSLESS = 1e-6  # [kg], stands in for "no mass" (PyBullet gives a link without inertial 1 kg)
+FIELD = "field"  # body name of the clamping field in closest_points
+_PAYLOAD_LINK = "casp_payload"
+
+
+@dataclass(frozen=True)
+class ClosestPoint:
+    """One closest-point pair between two bodies of the twin (world frame).
+
+    ``distance`` [m] is negative for penetration; ``normal_on_b`` points from b to a.
+    """
+
+    body_a: str
+    link_a: str
+    body_b: str
+    link_b: str
+    position_on_a: np.ndarray  # (3,) [m]
+    position_on_b: np.ndarray  # (3,) [m]
+    normal_on_b: np.ndarray  # (3,)
+    distance: float  # [m]
+
+
+@dataclass
+class _Entry:
+    robot: Robot
+    body: int
+    T_world_base: np.ndarray  # (4, 4) root link frame in the world
+    R_base_root: np.ndarray  # (3, 3) PyBullet's base (root inertial) axes in the robot base frame
+    dof: tuple[int, ...]  # PyBullet joint index of each non-fixed joint, in DoF order
+    chain_dof: tuple[int, ...]  # position of each chain joint in the DoF vector
+    chain_joint: tuple[int, ...]  # PyBullet joint index of each chain joint
+    link_index: dict[str, int]  # link name -> PyBullet link index (root: -1)
+    tool_index: int
+    R_tool_inertial: np.ndarray  # (3, 3) tool link's inertial axes in its link frame
+    urdf: Path  # the file PyBullet loaded
+
+
+def _quat(R: np.ndarray) -> list[float]:
+    """Rotation matrix -> PyBullet quaternion (x, y, z, w)."""
+    R = np.asarray(R, dtype=float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = (
+            0.25 * s,
+            (R[2, 1] - R[1, 2]) / s,
+            (R[0, 2] - R[2, 0]) / s,
+            (R[1, 0] - R[0, 1]) / s,
+        )
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (
+            (R[2, 1] - R[1, 2]) / s,
+            0.25 * s,
+            (R[0, 1] + R[1, 0]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+        )
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (
+            (R[0, 2] - R[2, 0]) / s,
+            (R[0, 1] + R[1, 0]) / s,
+            0.25 * s,
+            (R[1, 2] + R[2, 1]) / s,
+        )
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (
+            (R[1, 0] - R[0, 1]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+            (R[1, 2] + R[2, 1]) / s,
+            0.25 * s,
+        )
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return [x / n, y / n, z / n, w / n]
+
+
+def _rot(quat) -> np.ndarray:
+    return np.array(p.getMatrixFromQuaternion(quat), dtype=float).reshape(3, 3)
+
+
+def _pose(pos, quat) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = _rot(quat)
+    T[:3, 3] = pos
+    return T
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (exact transpose, no LU)."""
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _check_T(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"{what} must be a finite 4x4 transform, got shape {list(T.shape)}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+        raise InputError(f"{what}: rotation part must be a proper rotation (R R^T = I, det 1)")
+    return T
+
+
+def _set_inertial(link: ET.Element, mass: float, com, inertia: float) -> None:
+    """Replace a URDF ``<link>``'s inertial by a point-like mass [kg] at ``com`` [m]."""
+    for old in link.findall("inertial"):
+        link.remove(old)
+    ie = ET.Element("inertial")
+    ET.SubElement(ie, "origin", xyz=" ".join(repr(float(c)) for c in com), rpy="0 0 0")
+    ET.SubElement(ie, "mass", value=repr(float(mass)))
+    i = repr(float(inertia))
+    ET.SubElement(ie, "inertia", ixx=i, ixy="0", ixz="0", iyy=i, iyz="0", izz=i)
+    link.insert(0, ie)
+
+
+def _mass_of(link: ET.Element) -> float:
+    ie = link.find("inertial")
+    m = ie.find("mass") if ie is not None else None
+    try:
+        return float(m.get("value", "0")) if m is not None else 0.0
+    except ValueError:
+        return 0.0
+
+
+def pybullet_urdf(robot: Robot, out_dir: Path) -> Path:
+    """The URDF PyBullet must load so that it models what the kernels model.
+
+    Returns ``robot.model.path`` itself when nothing needs changing; otherwise a copy in
+    ``out_dir`` with absolute mesh paths where
+
+    - links without mass (no ``<inertial>`` or mass 0) get :data:`MASSLESS`;
+    - with a payload on a bundled robot (``tool_frame_link`` set): every link from
+      ``tool_frame_link`` down gets :data:`MASSLESS`, then ``tool_frame_link`` gets the
+      payload's mass at its COM (in the ``tool_frame_link`` frame);
+    - with a payload on any other URDF: a fixed link ``casp_payload`` carrying the payload
+      (COM in the ``tool_link`` frame) is added to ``robot.tool_link``.
+
+    Inertia tensors of these masses are small spheres: the twin is used for statics only.
+    """
+    src = robot.model.path
+    root = ET.parse(src).getroot()
+    changed = False
+    links = {el.get("name"): el for el in root.findall("link")}
+    for el in links.values():
+        if _mass_of(el) <= 0:
+            _set_inertial(el, MASSLESS, (0.0, 0.0, 0.0), 1e-9)
+            changed = True
+    pl: Payload | None = robot.payload
+    if pl is not None:
+        changed = True
+        mass = pl.mass if pl.mass > 0 else MASSLESS
+        if robot.tool_frame_link is not None:
+            if robot.tool_frame_link not in links:
+                raise ModelError(
+                    f"{src}: tool_frame_link {robot.tool_frame_link!r} is not a link of the URDF"
+                )
+            for name in subtree_links(robot.model, robot.tool_frame_link):
+                _set_inertial(links[name], MASSLESS, (0.0, 0.0, 0.0), 1e-9)
+            _set_inertial(links[robot.tool_frame_link], mass, pl.com, 1e-4 * mass)
+        elif pl.mass > 0:
+            name = _PAYLOAD_LINK
+            while name in links:
+                name += "_"
+            link = ET.SubElement(root, "link", name=name)
+            _set_inertial(link, mass, pl.com, 1e-4 * mass)
+            joint = ET.SubElement(root, "joint", name=f"{robot.tool_link}-{name}", type="fixed")
+            ET.SubElement(joint, "parent", link=robot.tool_link)
+            ET.SubElement(joint, "child", link=name)
+            ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
+    if not changed:
+        return src
+    for mesh in root.iter("mesh"):
+        fn = mesh.get("filename", "")
+        if fn.startswith("file://"):
+            fn = fn[len("file://") :]
+        if fn:
+            mesh.set("filename", str((src.parent / fn).resolve()))  # absolute stays absolute
+    out_dir.mkdir(parents=True, exist_ok=True)
+    k = len(list(out_dir.glob("*.urdf")))
+    out = out_dir / f"{src.stem}.{k}.urdf"
+    ET.ElementTree(root).write(out, encoding="utf-8", xml_declaration=True)
+    return out
+
+
+class Twin:
+    """A PyBullet world (``p.DIRECT``, its own client) holding robots and a clamping field.
+
+    Use as a context manager or call :meth:`close`. Gravity is :data:`GRAVITY_WORLD`.
+    """
+
+    def __init__(self) -> None:
+        self.cid = p.connect(p.DIRECT)
+        if self.cid < 0:
+            raise RuntimeError("pybullet: cannot connect a DIRECT client")
+        self._gravity = np.array(GRAVITY_WORLD)
+        p.setGravity(*GRAVITY_WORLD, physicsClientId=self.cid)
+        self._robots: dict[str, _Entry] = {}
+        self._tmp: Path | None = None
+        self.field_body: int | None = None
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Disconnect from PyBullet and remove temporary URDF copies (idempotent)."""
+        if self.cid is not None and self.cid >= 0:
+            try:
+                p.disconnect(physicsClientId=self.cid)
+            except p.error:
+                pass
+        self.cid = -1
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __enter__(self) -> Twin:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: modules may already be gone
+            pass
+
+    def _tmpdir(self) -> Path:
+        if self._tmp is None:
+            self._tmp = Path(tempfile.mkdtemp(prefix="casp_twin_"))
+        return self._tmp
+
+    # ------------------------------------------------------------------ building
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        return tuple(self._robots)
+
+    def robot(self, name: str) -> Robot:
+        return self._entry(name).robot
+
+    def body(self, name: str) -> int:
+        """PyBullet body id of a robot, or of the field (:data:`FIELD`)."""
+        if name == FIELD:
+            if self.field_body is None:
+                raise InputError("the twin has no clamping field; call load_cell first")
+            return self.field_body
+        return self._entry(name).body
+
+    def T_world_base(self, name: str) -> np.ndarray:
+        """(4, 4) base pose of robot ``name`` in the world (cell) frame."""
+        return self._entry(name).T_world_base.copy()
+
+    def _entry(self, name: str) -> _Entry:
+        try:
+            return self._robots[name]
+        except KeyError:
+            raise InputError(
+                f"robot {name!r} is not in the twin; robots: {', '.join(self._robots) or 'none'}"
+            ) from None
+
+    def add_robot(self, robot: Robot, base_T=None, name: str | None = None, q=None) -> str:
+        """Load ``robot`` (fixed base) with its root link at ``base_T (4, 4)`` in the world.
+
+        Args:
+            robot: from :func:`~casp_twin.robot.load_robot`; its tool (TCP offset, payload)
+                is modelled exactly as the kernels model it (see :func:`pybullet_urdf`).
+            base_T: world <- robot base transform (default identity).
+            name: unique name in the twin (default ``robot.name``).
+            q: (6,) initial joint angles [rad] (default: zeros).
+
+        Returns:
+            The robot's name in the twin.
+        """
+        name = robot.name if name is None else str(name)
+        if name in self._robots or name == FIELD:
+            raise InputError(f"robot name {name!r} is already used in the twin")
+        T_wb = _check_T(np.eye(4) if base_T is None else base_T, f"robot {name}: base_T")
+        urdf = pybullet_urdf(robot, self._tmpdir())
+        try:
+            body = p.loadURDF(
+                str(urdf),
+                basePosition=[float(v) for v in T_wb[:3, 3]],
+                baseOrientation=_quat(T_wb[:3, :3]),
+                useFixedBase=True,
+                flags=p.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=self.cid,
+            )
+        except p.error as e:
+            raise ModelError(f"{robot.model.path}: pybullet cannot load the URDF ({e})") from None
+        joint_index: dict[str, int] = {}
+        link_index = {p.getBodyInfo(body, physicsClientId=self.cid)[0].decode(): -1}
+        dof = []
+        for i in range(p.getNumJoints(body, physicsClientId=self.cid)):
+            info = p.getJointInfo(body, i, physicsClientId=self.cid)
+            joint_index[info[1].decode()] = i
+            link_index[info[12].decode()] = i
+            if info[2] != p.JOINT_FIXED:
+                dof.append(i)
+        missing = [j for j in robot.joint_names if j not in joint_index]
+        if missing or robot.chain.tool_link not in link_index:
+            raise ModelError(
+                f"{urdf}: pybullet did not load joints {missing} / tool link {robot.chain.tool_link!r}"
+            )
+        chain_joint = tuple(joint_index[j] for j in robot.joint_names)
+        # PyBullet's base frame is the root's inertial frame; its world pose after loading
+        _, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+        R_base_root = T_wb[:3, :3].T @ _rot(orn)
+        entry = _Entry(
+            robot=robot,
+            body=body,
+            T_world_base=T_wb.copy(),
+            R_base_root=R_base_root,
+            dof=tuple(dof),
+            chain_dof=tuple(dof.index(j) for j in chain_joint),
+            chain_joint=chain_joint,
+            link_index=link_index,
+            tool_index=link_index[robot.chain.tool_link],
+            R_tool_inertial=_rot(
+                p.getDynamicsInfo(
+                    body, link_index[robot.chain.tool_link], physicsClientId=self.cid
+                )[4]
+            ),
+            urdf=urdf,
+        )
+        self._robots[name] = entry
+        self.set_q(name, np.zeros(6) if q is None else q, check=q is not None)
+        return name
+
+    def load_cell(self, cell, robots: dict[str, Robot] | None = None) -> dict[str, Robot]:
+        """Add a :class:`~casp_twin.cell.Cell`: the clamping field as a static box (top at
+        ``field.surface_z``, ``field.thickness`` deep, spanning ``[0, length] x [0, width]``)
+        and every robot at its base pose and home configuration.
+
+        Args:
+            cell: the cell.
+            robots: optional placement name -> Robot to use instead of
+                :func:`casp_twin.robot.robot_for_placement` (which needs a bundled model).
+
+        Returns:
+            placement name -> Robot as added.
+        """
+        f = cell.field
+        if self.field_body is not None:
+            raise InputError("the twin already holds a clamping field")
+        half = [f.length / 2, f.width / 2, f.thickness / 2]
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.cid)
+        self.field_body = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=shape,
+            basePosition=[f.length / 2, f.width / 2, f.surface_z - f.thickness / 2],
+            physicsClientId=self.cid,
+        )
+        out = {}
+        for pl in cell.robots:
+            r = (robots or {}).get(pl.name) or robot_for_placement(pl)
+            self.add_robot(r, cell.T_cell_base(pl.name), name=pl.name, q=pl.home_q)
+            out[pl.name] = r
+        return out
+
+    # ------------------------------------------------------------------ queries
+    def _q_lists(self, e: _Entry, q) -> list[float]:
+        qf = [0.0] * len(e.dof)
+        for k, v in zip(e.chain_dof, q, strict=True):
+            qf[k] = float(v)
+        return qf
+
+    def set_q(self, name: str, q, check: bool = True) -> np.ndarray:
+        """Set robot ``name``'s joints to ``q (6,)`` [rad] (validated against the limits)."""
+        e = self._entry(name)
+        q = np.asarray(q, dtype=float)
+        if check:
+            if q.ndim != 1:
+                raise InputError(
+                    f"q must be one configuration of 6 joint angles, got shape {list(q.shape)}"
+                )
+            q = e.robot.check_q(q)[0]
+        for j, v in zip(e.chain_joint, q, strict=True):
+            p.resetJointState(e.body, j, float(v), 0.0, physicsClientId=self.cid)
+        return q
+
+    def _link_pose_world(self, e: _Entry, link: int, exact: bool = True) -> np.ndarray:
+        """World pose of a link frame. ``exact``: the COM frame composed with the inverse of
+        the local inertial frame (double precision); otherwise getLinkState's own link frame."""
+        if link < 0:
+            pos, orn = p.getBasePositionAndOrientation(e.body, physicsClientId=self.cid)
+            local = p.getDynamicsInfo(e.body, -1, physicsClientId=self.cid)
+            return _pose(pos, orn) @ _inv(_pose(local[3], local[4]))
+        s = p.getLinkState(e.body, link, computeForwardKinematics=True, physicsClientId=self.cid)
+        if not exact:
+            return _pose(s[4], s[5])
+        return _pose(s[0], s[1]) @ _inv(_pose(s[2], s[3]))
+
+    def tcp_pose(self, name: str, q=None, exact: bool = True) -> np.ndarray:
+        """TCP pose ``T_base_tcp (4, 4)`` of robot ``name`` in its base frame.
+
+        Args:
+            q: (6,) joint angles [rad] (default: the current joint state).
+            exact: getLinkState's ``worldLinkFrame`` ([4], [5]) is rounded to float
+                precision (errors up to 4e-7 m and 5e-7 in rotation entries, measured),
+                while its COM frame ([0], [1]) and local inertial frame ([2], [3]) are
+                double; True (default) composes the link frame from those (agrees with the
+                kernels to 1e-14), False returns [4], [5] as they are.
+        """
+        e = self._entry(name)
+        if q is not None:
+            self.set_q(name, q)
+        T_w_tool = self._link_pose_world(e, e.tool_index, exact)
+        return _inv(e.T_world_base) @ T_w_tool @ make_transform(e.robot.tcp)
+
+    def jacobian(self, name: str, q) -> np.ndarray:
+        """Geometric Jacobian ``J_base (6, 6)`` at the TCP: rows (vx, vy, vz, wx, wy, wz) in
+        base-frame axes, columns the six chain joints."""
+        e = self._entry(name)
+        q = self.set_q(name, q)
+        qf = self._q_lists(e, q)
+        # localPosition: from the tool link's frame origin, along its inertial axes (module doc)
+        local = e.R_tool_inertial.T @ np.asarray(e.robot.tcp, dtype=float)
+        return self._jacobian_local(e, qf, local)
+
+    def _jacobian_local(self, e: _Entry, qf: list[float], local_position) -> np.ndarray:
+        """PyBullet's Jacobian at ``localPosition`` (its own convention), base-frame axes."""
+        zero = [0.0] * len(qf)
+        lin, ang = p.calculateJacobian(
+            e.body,
+            e.tool_index,
+            [float(v) for v in local_position],
+            qf,
+            zero,
+            zero,
+            physicsClientId=self.cid,
+        )
+        J_root = np.vstack([np.asarray(lin, dtype=float), np.asarray(ang, dtype=float)])[
+            :, list(e.chain_dof)
+        ]
+        J = np.empty_like(J_root)
+        J[:3] = e.R_base_root @ J_root[:3]
+        J[3:] = e.R_base_root @ J_root[3:]
+        return J
+
+    def gravity_torque(self, name: str, q) -> np.ndarray:
+        """Holding torques ``tau_gravity (6,)`` [N*m] at ``q (6,)`` [rad] (zero velocity and
+        acceleration) under the world's gravity, whatever the base orientation."""
+        e = self._entry(name)
+        q = self.set_q(name, q)
+        qf = self._q_lists(e, q)
+        zero = [0.0] * len(qf)
+        # inverse dynamics takes the gravity vector as given in PyBullet's base frame
+        R_world_root = e.T_world_base[:3, :3] @ e.R_base_root
+        g_root = R_world_root.T @ self._gravity
+        p.setGravity(*(float(v) for v in g_root), physicsClientId=self.cid)
+        try:
+            tau = p.calculateInverseDynamics(e.body, qf, zero, zero, physicsClientId=self.cid)
+        finally:
+            p.setGravity(*(float(v) for v in self._gravity), physicsClientId=self.cid)
+        return np.asarray(tau, dtype=float)[list(e.chain_dof)]
+
+    def closest_points(self, a: str, b: str, distance: float) -> list[ClosestPoint]:
+        """Closest points between bodies ``a`` and ``b`` (robot names or :data:`FIELD`)
+        that are at most ``distance`` [m] apart, at the current joint states.
+
+        Thin wrapper of ``getClosestPoints``; positions in the world frame.
+        """
+        if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance >= 0):
+            raise InputError(f"distance must be a finite number >= 0 m, got {distance}")
+        ba, bb = self.body(a), self.body(b)
+        names = {FIELD: {-1: FIELD}}
+        for n, e in self._robots.items():
+            names[n] = {i: k for k, i in e.link_index.items()}
+        pts = p.getClosestPoints(ba, bb, float(distance), physicsClientId=self.cid)
+        return [
+            ClosestPoint(
+                a,
+                names[a].get(c[3], str(c[3])),
+                b,
+                names[b].get(c[4], str(c[4])),
+                np.array(c[5]),
+                np.array(c[6]),
+                np.array(c[7]),
+                float(c[8]),
+            )
+            for c in pts
+        ]
