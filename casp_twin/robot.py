@@ -189,7 +189,7 @@ class Robot:
         q = rng.uniform(lo, hi, size=(64, 6))
         T = _kin.fk(self.kin, q)
         qs, ok = _ik.ik_base(self.kin, geo, T)
-        err = 0.0
+        err = 0.0  # over every branch found, limits not applied
         for i in range(q.shape[0]):
             Ti = _kin.fk(self.kin, qs[i][ok[i]])
             if len(Ti):
@@ -260,18 +260,19 @@ class Robot:
             )
 
     # ---------------------------------------------------------------- kernels, public
-    def fk(self, q) -> np.ndarray:
-        """TCP poses ``(N, 4, 4)`` in the base frame for ``q (N, 6)`` [rad]."""
-        return _kin.fk(self.kin, np.atleast_2d(np.asarray(q, dtype=float)))
+    def fk(self, q, check: bool = True) -> np.ndarray:
+        """TCP poses ``(N, 4, 4)`` in the base frame for ``q (N, 6)`` [rad] (validated unless
+        ``check`` is False)."""
+        return _kin.fk(self.kin, self.check_q(q) if check else np.atleast_2d(np.asarray(q, dtype=float)))
 
-    def jacobian(self, q) -> np.ndarray:
+    def jacobian(self, q, check: bool = True) -> np.ndarray:
         """Geometric Jacobian ``(N, 6, 6)`` at the TCP, base-frame axes."""
-        return _kin.jacobian(self.kin, np.atleast_2d(np.asarray(q, dtype=float)))
+        return _kin.jacobian(self.kin, self.check_q(q) if check else np.atleast_2d(np.asarray(q, dtype=float)))
 
-    def gravity_torque(self, q, counterbalance: bool = False) -> np.ndarray:
+    def gravity_torque(self, q, counterbalance: bool = False, check: bool = True) -> np.ndarray:
         """Holding torques ``(N, 6)`` [N*m] against gravity (tool included); minus the
         counterbalance's share when ``counterbalance`` is True."""
-        q = np.atleast_2d(np.asarray(q, dtype=float))
+        q = self.check_q(q) if check else np.atleast_2d(np.asarray(q, dtype=float))
         g = _kin.gravity_torque(self.kin, q, np.asarray(self.gravity))
         if counterbalance and self.counterbalance is not None:
             g = g + self.counterbalance.torque_offset(q)
@@ -304,7 +305,7 @@ class Robot:
         sing = ~(cond <= self.cond_max)
         return np.where(sing, 0.0, s), np.where(sing, -1, j), cond
 
-    def ik(self, T_tcp, within_limits: bool = True, turns: bool = True):
+    def ik(self, T_tcp, turns: bool = True):
         """All IK solutions of one TCP pose ``T_tcp (4, 4)``.
 
         Returns:
@@ -321,8 +322,7 @@ class Robot:
             if turns:
                 alts = _ik.expand_turns(q, self.lower, self.upper)
             else:
-                inside = np.all((q >= self.lower - 1e-9) & (q <= self.upper + 1e-9))
-                alts = q[None] if (inside or not within_limits) else np.zeros((0, 6))
+                alts = _ik.expand_turns(q, self.lower, self.upper)[:1]
             for a in alts:
                 out.append((np.clip(a, self.lower, self.upper), _ik.LABELS[code]))
         return out

@@ -410,3 +410,19 @@ def test_bad_payload():
         Payload(-1.0)
     with pytest.raises(InputError, match="payload COM must be 3 finite numbers"):
         Payload(1.0, (0.0, float("nan"), 0.0))
+
+
+def test_public_kernels_validate_q():
+    from casp_twin.errors import InputError
+    from casp_twin.robot import load_robot
+    from conftest import KR800
+
+    r = load_robot(KR800)
+    with pytest.raises(InputError, match=r"q\[2\] must be a finite number"):
+        r.fk([0, 0, np.nan, 0, 0, 0])
+    with pytest.raises(InputError, match=r"q\[1\] \(joint_2\) = 5 rad .* outside its range"):
+        r.jacobian([0, 5.0, 0, 0, 0, 0])
+    with pytest.raises(InputError, match="must have 6 joint angles"):
+        r.gravity_torque([0.0] * 7)
+    with pytest.raises(InputError, match="must have 6 joint angles"):
+        r.fk([0.0] * 5)
