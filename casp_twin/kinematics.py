@@ -38,6 +38,10 @@ class KinParams:
     p_tcp: np.ndarray
     mass: np.ndarray
     mcom: np.ndarray
+    #: per joint: (a, b, sign) when the axis is +-a coordinate axis (fast column rotation), else None
+    aligned: tuple = ()
+    #: per joint: True when the origin's rotation is the identity (skip the product)
+    r0_identity: tuple = ()
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -58,6 +62,15 @@ def make_params(origins, axes, T_last_tcp, mass, mcom) -> KinParams:
     origins = np.asarray(origins, dtype=float)
     axes = np.asarray(axes, dtype=float)
     K = skew(axes)
+    aligned = []
+    for ax in axes:
+        k = int(np.argmax(np.abs(ax)))
+        if abs(abs(ax[k]) - 1.0) < 1e-12 and np.all(np.abs(np.delete(ax, k)) < 1e-12):
+            a, b = {2: (0, 1), 0: (1, 2), 1: (2, 0)}[k]
+            aligned.append((a, b, float(np.sign(ax[k]))))
+        else:
+            aligned.append(None)
+    r0_identity = tuple(bool(np.allclose(R, np.eye(3), atol=0, rtol=0)) for R in origins[:, :3, :3])
     return KinParams(
         R0=origins[:, :3, :3].copy(),
         p0=origins[:, :3, 3].copy(),
@@ -68,6 +81,8 @@ def make_params(origins, axes, T_last_tcp, mass, mcom) -> KinParams:
         p_tcp=np.asarray(T_last_tcp, dtype=float)[:3, 3].copy(),
         mass=np.asarray(mass, dtype=float),
         mcom=np.asarray(mcom, dtype=float),
+        aligned=tuple(aligned),
+        r0_identity=r0_identity,
     )
 
 
@@ -93,13 +108,27 @@ def joint_frames(kp: KinParams, q: np.ndarray, upto: int = 6):
     c = np.cos(q)
     s = np.sin(q)
     eye = np.eye(3)
+    aligned = kp.aligned or (None,) * 6
+    r0_id = kp.r0_identity or (False,) * 6
     for j in range(upto):
         t = t + R @ kp.p0[j]
-        R = R @ kp.R0[j]  # (n,3,3) @ (3,3)
+        if not r0_id[j]:
+            R = R @ kp.R0[j]  # (n,3,3) @ (3,3)
         z[:, j] = R @ kp.axes[j]
         p[:, j] = t
-        Rj = eye + s[:, j, None, None] * kp.K[j] + (1.0 - c[:, j])[:, None, None] * kp.K2[j]
-        R = _mm(R, Rj)
+        al = aligned[j]
+        if al is not None:
+            # rotation about a coordinate axis: only two columns change
+            a, b, sg = al
+            cj = c[:, j, None]
+            sj = sg * s[:, j, None]
+            Rn = np.array(R, copy=True)
+            Rn[:, :, a] = cj * R[:, :, a] + sj * R[:, :, b]
+            Rn[:, :, b] = cj * R[:, :, b] - sj * R[:, :, a]
+            R = Rn
+        else:
+            Rj = eye + s[:, j, None, None] * kp.K[j] + (1.0 - c[:, j])[:, None, None] * kp.K2[j]
+            R = _mm(R, Rj)
         Rs[:, j] = R
     return z, p, Rs
 

@@ -278,10 +278,15 @@ class Robot:
             g = g + self.counterbalance.torque_offset(q)
         return g
 
-    def capacity(self, q, check: bool = True) -> CapacityResult:
-        """Per-axis force/torque capacity at ``q (N, 6)`` [rad] (see statics)."""
+    def capacity(self, q, check: bool = True, chunk: int = 4096) -> CapacityResult:
+        """Per-axis force/torque capacity at ``q (N, 6)`` [rad] (see statics).
+
+        Works in chunks of ``chunk`` configurations so the temporaries stay in cache."""
         self._need_efforts()
         q = self.check_q(q) if check else np.atleast_2d(np.asarray(q, dtype=float))
+        if q.shape[0] > chunk:
+            parts = [self.capacity(q[s : s + chunk], check=False, chunk=chunk) for s in range(0, q.shape[0], chunk)]
+            return CapacityResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in CapacityResult.__dataclass_fields__))
         T, J, g = _kin.fk_jacobian_gravity(self.kin, q, np.asarray(self.gravity))
         if self.counterbalance is not None:
             g = g + self.counterbalance.torque_offset(q)

@@ -54,11 +54,19 @@ def axis_capacity(J: np.ndarray, tau_g: np.ndarray, tau_min: np.ndarray, tau_max
     up = tau_max - tau_g  # (N, 6)
     lo = tau_min - tau_g
     gravity_ok = np.all((up >= 0) & (lo <= 0), axis=1)
-    upc = np.maximum(up, 0.0)[:, None, :]
-    loc = np.minimum(lo, 0.0)[:, None, :]
-    # J^T e_k is row k of J; for -e_k the row changes sign
-    A = np.concatenate([J, -J], axis=1)  # (N, 12, 6)
-    cap, lim = _ratio(A, upc, loc)
+    # tiny floors keep 0 * inf out of the products below (a zero Jacobian entry means that
+    # joint does not constrain the direction: its ratio must be +inf)
+    upc = np.maximum(up, 1e-300)[:, None, :]
+    loc = np.minimum(lo, -1e-300)[:, None, :]
+    # J^T e_k is row k of J. Per joint, with a = J[k, j]: the ratio for +e_k is up/a when
+    # a > 0 and lo/a when a < 0, i.e. max(up/a, lo/a); for -e_k it is -min(up/a, lo/a).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / J
+    A = upc * inv  # (N, 6, 6)
+    B = loc * inv
+    r = np.concatenate([np.maximum(A, B), -np.minimum(A, B)], axis=1)  # (N, 12, 6)
+    lim = np.argmin(r, axis=-1)
+    cap = np.take_along_axis(r, lim[..., None], axis=-1)[..., 0]
     cap = np.where(gravity_ok[:, None], cap, 0.0)
     lim = np.where(gravity_ok[:, None], lim, -1)
     return cap, lim, gravity_ok

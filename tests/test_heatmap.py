@@ -98,7 +98,8 @@ def test_csv_hand_checks(base_run, titan):
     sols = titan.ik(pose_matrix([2.0, 0.5, 1.30], ABC))
     caps = titan.capacity(np.array([q for q, _ in sols])).cap[:, 2]
     assert float(r["value"]) == pytest.approx(caps.max(), rel=1e-9)
-    assert r["branch"] == sols[int(np.argmax(caps))][1]
+    # wrist flip / no-flip tie for a pull through the wrist centre: any branch at the maximum
+    assert r["branch"] in {b for (_, b), c in zip(sols, caps, strict=True) if c >= caps.max() * (1 - 1e-9)}
     assert 1 <= int(r["limiting_joint"]) <= 6
 
 

@@ -413,9 +413,10 @@ def test_bad_payload():
 
 
 def test_public_kernels_validate_q():
+    from conftest import KR800
+
     from casp_twin.errors import InputError
     from casp_twin.robot import load_robot
-    from conftest import KR800
 
     r = load_robot(KR800)
     with pytest.raises(InputError, match=r"q\[2\] must be a finite number"):

@@ -1,8 +1,8 @@
 """Benchmark: batched numpy kernels vs a per-configuration PyBullet loop, same samples, one run.
 
 Both sides compute the same numbers for the same seeded configurations: the TCP Jacobian,
-the gravity torques and from them the 12 per-axis capacities (the PyBullet side takes J and
-g(q) from PyBullet and runs the capacity formula per configuration). Reports throughput of
+the gravity torques, the condition number and from them the 12 per-axis capacities (the
+PyBullet side takes J and g(q) from PyBullet and runs the same formulas per configuration). Reports throughput of
 each kernel, the ratio and the largest difference. IK is timed on its own (PyBullet has no
 analytic IK) with its FK round-trip error.
 
@@ -103,13 +103,14 @@ def main(argv=None) -> int:
             gi = gi + robot.counterbalance.torque_offset(qpb[i : i + 1])[0]
         J_pb[i] = Ji
         G_pb[i] = gi
+        # the same numbers as the batched capacity: condition number, singular -> 0, 12 axes
+        cond = K.condition_number(Ji[None], robot.char_length)[0]
         c, _, _ = S.axis_capacity(Ji[None], gi[None], robot.tau_min, robot.tau_max)
-        cap_pb[i] = c[0]
+        cap_pb[i] = c[0] if cond <= robot.cond_max else 0.0
     t_pb = time.perf_counter() - t0
     twin.close()
 
-    ok_ns = ~res.singular[:npb]
-    cap_diff = float(np.abs(res.cap[:npb][ok_ns] - cap_pb[ok_ns]).max())
+    cap_diff = float(np.abs(res.cap[:npb] - cap_pb).max())
     jac_diff = float(np.abs(J[:npb] - J_pb).max())
     grav_diff = float(np.abs(G[:npb] - G_pb + (robot.counterbalance.torque_offset(qpb) if robot.counterbalance else 0)).max())
     mp_diff = float(np.abs(cap_mp - res.cap).max())
