@@ -321,10 +321,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string (in every subcommand) that takes a value."""
+    out: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in action.choices.values():
+                out |= _value_options(sp)
+        elif action.option_strings and action.nargs != 0:
+            out.update(action.option_strings)
+    return out
+
+
+def _glue_negative_values(argv: list[str], value_opts: set[str]) -> list[str]:
+    """``--pose -0.5,1,...`` -> ``--pose=-0.5,1,...``: argparse would take a value that starts
+    with '-' for an option; poses and joint angles often do."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok in value_opts and nxt is not None and len(nxt) > 1 and nxt[0] == "-" and (nxt[1].isdigit() or nxt[1] == "."):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        argv = list(sys.argv[1:] if argv is None else argv)
+        args = parser.parse_args(_glue_negative_values(argv, _value_options(parser)))
         return int(args.func(args) or 0)
     except InfeasibleError as e:
         print(f"casp: {e}", file=sys.stderr)

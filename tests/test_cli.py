@@ -121,3 +121,15 @@ def test_degrees_flag(capsys):
     rc, out, _ = run(capsys, "capacity", "--robot", KR800, "--json", "--deg", "--q", ",".join(str(math.degrees(v)) for v in (0, -1.5, 1.5, 0, 0.7, 0)))
     o_deg = json.loads(out)
     np.testing.assert_allclose(o_rad["f_plus"], o_deg["f_plus"], rtol=1e-9)
+
+
+def test_negative_values_after_options(capsys):
+    """`--pose -0.5,...` and `--q -1,...` work without the `=` form."""
+    rc, out, err = run(capsys, "ik", "--robot", KR800, "--pose", "-2.0,0.5,1.3,-90,0,180", "--json")
+    assert rc == 0, err
+    r = load_robot(KR800)
+    for s in json.loads(out):
+        np.testing.assert_allclose(r.fk(s["q"])[0, :3, 3], [-2.0, 0.5, 1.3], atol=1e-9)
+    rc, out, err = run(capsys, "capacity", "--robot", KR800, "--q", "-0.5,-1.5,1.5,0,0.7,0", "--json")
+    assert rc == 0, err
+    np.testing.assert_allclose(json.loads(out)["q"], [-0.5, -1.5, 1.5, 0, 0.7, 0])
