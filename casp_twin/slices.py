@@ -2,14 +2,27 @@
 
 Straight from the kernels, no prebuilt map: for every grid point, every IK branch inside
 the joint limits, the per-axis capacity; the slice keeps the best branch per point.
+
+Why it is fast (about 4x the plain "IK, then the full 12-axis capacity of every branch"):
+
+* points whose wrist centre is out of the arm's reach (with a margin) skip the IK;
+* only the one component asked for is evaluated (the same floating-point operations as
+  :func:`casp_twin.statics.axis_capacity`, so the values are bit for bit the same);
+* the condition number (an eigenvalue problem, the costliest step) is computed only for the
+  best branch of each point, and again for the next one only where that one is singular:
+  masking a singular configuration to 0 can only lower its value, so the best non-singular
+  branch is found exactly;
+* the grid is split over worker processes (``workers``, default: up to 2).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import kinematics as _kin
 from .errors import InputError
 from .ik import LABELS
 from .poses import pose_matrix
@@ -47,6 +60,136 @@ class Slice:
         return LABELS[b] if b >= 0 else None
 
 
+def branch_mask(branches) -> np.ndarray:
+    """(8,) bool of the allowed branch codes; ``branches`` None/empty means all."""
+    if not branches:
+        return np.ones(8, dtype=bool)
+    bad = [b for b in branches if b not in LABELS]
+    if bad:
+        raise InputError(f"branch {bad[0]!r} is not a branch label; labels are: {', '.join(LABELS)}")
+    return np.array([lab in branches for lab in LABELS])
+
+
+def reach_prefilter(robot, T: np.ndarray, slack: float = 1e-3) -> np.ndarray:
+    """(N,) False where no IK branch can reach ``T (N, 4, 4)``: the wrist centre is farther
+    from axis 2 than the arm's reach (or nearer than its fold), by more than ``slack`` [m].
+
+    Conservative: every pose the IK can reach passes; the IK decides the rest.
+    """
+    kp, geo = robot.kin, robot.opw
+    R6 = T[:, :3, :3] @ kp.R_tcp.T
+    W = T[:, :3, 3] - R6 @ kp.p_tcp + R6 @ geo.W6
+    Wf = (W - geo.o_F) @ geo.R_F
+    rho2 = Wf[:, 0] ** 2 + Wf[:, 1] ** 2 - geo.b * geo.b
+    xp = np.sqrt(np.maximum(rho2, 0.0))
+    au, av = abs(geo.u), abs(geo.v)
+    lo, hi = abs(au - av) - slack, au + av + slack
+    ok = np.zeros(T.shape[0], dtype=bool)
+    for sgn in (1.0, -1.0):
+        d = np.hypot(sgn * xp - geo.P2.real, Wf[:, 2] - geo.P2.imag)
+        ok |= (d >= lo) & (d <= hi)
+    return ok & (rho2 >= -slack * slack)
+
+
+def _component_capacity(robot, q: np.ndarray, k: int):
+    """Capacity of component ``k`` alone, unmasked by the condition number.
+
+    Returns (cap (N,), limiting (N,), J (N, 6, 6)). Same operations as
+    :func:`casp_twin.statics.axis_capacity` restricted to one row of J.
+    """
+    _, J, g = _kin.fk_jacobian_gravity(robot.kin, q, np.asarray(robot.gravity), need_fk=False)
+    if robot.counterbalance is not None:
+        g = g + robot.counterbalance.torque_offset(q)
+    up = robot.tau_max - g
+    lo = robot.tau_min - g
+    gravity_ok = np.all((up >= 0) & (lo <= 0), axis=1)
+    upc = np.maximum(up, 1e-300)
+    loc = np.minimum(lo, -1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / J[:, k % 6, :]
+    A = upc * inv
+    B = loc * inv
+    r = np.maximum(A, B) if k < 6 else -np.minimum(A, B)
+    lim = np.argmin(r, axis=-1)
+    cap = np.take_along_axis(r, lim[:, None], axis=-1)[:, 0]
+    cap = np.where(gravity_ok, cap, 0.0)
+    lim = np.where(gravity_ok, lim, -1)
+    return cap, lim, J
+
+
+def _slice_points(robot, P: np.ndarray, R: np.ndarray, k: int, allowed: np.ndarray, chunk: int):
+    """Best branch per point of ``P (N, 3)``: value (N,), branch (N,), limiting (N,), q (N, 6)."""
+    n = P.shape[0]
+    val = np.zeros(n)
+    br = np.full(n, -1)
+    lim = np.full(n, -1)
+    qbest = np.full((n, 6), np.nan)
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        T = np.tile(np.eye(4), (e - s, 1, 1))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = P[s:e]
+        idx = np.flatnonzero(reach_prefilter(robot, T)) + s
+        if idx.size == 0:
+            continue
+        qs, ok = robot.ik_batch(T[idx - s])
+        ok &= allowed[None, :]
+        if not ok.any():
+            continue
+        cap, lj, J = _component_capacity(robot, qs[ok], k)
+        m = idx.size
+        v = np.full((m, 8), -1.0)
+        v[ok] = cap
+        L = np.full((m, 8), -1)
+        L[ok] = lj
+        pos = np.full((m, 8), -1)
+        pos[ok] = np.arange(cap.size)
+        rows = np.arange(m)
+        checked = np.zeros((m, 8), dtype=bool)
+        # condition number only where needed: the best branch, then the next where singular
+        todo = rows
+        while todo.size:
+            b = np.argmax(v[todo], axis=1)
+            cand = v[todo, b] > 0
+            t, b = todo[cand], b[cand]
+            t_chk = ~checked[t, b]
+            t, b = t[t_chk], b[t_chk]
+            if t.size == 0:
+                break
+            cond = _kin.condition_number(J[pos[t, b]], robot.char_length)
+            checked[t, b] = True
+            sing = ~(cond <= robot.cond_max)
+            v[t[sing], b[sing]] = 0.0
+            L[t[sing], b[sing]] = -1
+            todo = t[sing]
+        b = np.argmax(v, axis=1)
+        best = v[rows, b]
+        reach = best >= 0
+        val[idx] = np.where(reach, np.maximum(best, 0.0), 0.0)
+        br[idx] = np.where(reach, b, -1)
+        lim[idx] = np.where(reach, L[rows, b], -1)
+        qbest[idx[reach]] = qs[rows, b][reach]
+    return val, br, lim, qbest
+
+
+_WORK = {}
+
+
+def _worker(args):
+    s, e = args
+    w = _WORK
+    return s, _slice_points(w["robot"], w["P"][s:e], w["R"], w["k"], w["allowed"], w["chunk"])
+
+
+def default_workers() -> int:
+    """Worker processes for on-demand slices: the usable cores, at most 2."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(2, n))
+
+
 def compute_slice(
     robot,
     z: float,
@@ -55,7 +198,9 @@ def compute_slice(
     step: float = 0.01,
     extent: float | None = None,
     branches: tuple[str, ...] | None = None,
-    chunk: int = 65536,
+    chunk: int = 8192,
+    workers: int | None = None,
+    into=None,
 ) -> Slice:
     """Capacity of ``component`` over a square grid of half-width ``extent`` around the base.
 
@@ -65,6 +210,10 @@ def compute_slice(
         component: one of ``statics.COMPONENTS`` (base axes).
         step: grid step [m]. extent: half-width [m] (default: the arm's reach + 5 cm).
         branches: restrict to these branch labels (default: all).
+        workers: processes (default :func:`default_workers`; 1 = this process only).
+        into: optional path of a force map (``.sqlite``) to write the slice into: every
+            branch of every grid point with all 12 capacities (see
+            :func:`casp_twin.forcemap.build_slice_map`); the returned slice is the same.
     """
     if component not in COMPONENTS:
         raise InputError(f"component must be one of {' '.join(COMPONENTS)}, got {component!r}")
@@ -73,45 +222,43 @@ def compute_slice(
     if extent is None:
         geo = robot.opw
         extent = abs(geo.P2.real) + abs(geo.u) + abs(geo.v) + robot.opw.opw["c4"] + 0.05
+    allowed = branch_mask(branches)
     n = int(np.floor(extent / step + 1e-9))
     xs = np.arange(-n, n + 1) * step
     ys = xs.copy()
     X, Y = np.meshgrid(xs, ys)
     P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))])
     k = COMPONENTS.index(component)
-    allowed = np.ones(8, dtype=bool)
-    if branches:
-        bad = [b for b in branches if b not in LABELS]
-        if bad:
-            raise InputError(f"branch {bad[0]!r} is not a branch label; labels are: {', '.join(LABELS)}")
-        allowed = np.array([lab in branches for lab in LABELS])
-    val = np.zeros(P.shape[0])
-    br = np.full(P.shape[0], -1)
-    lim = np.full(P.shape[0], -1)
-    qbest = np.full((P.shape[0], 6), np.nan)
     R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
-    for s in range(0, P.shape[0], chunk):
-        e = min(s + chunk, P.shape[0])
-        T = np.tile(np.eye(4), (e - s, 1, 1))
-        T[:, :3, :3] = R
-        T[:, :3, 3] = P[s:e]
-        qs, ok = robot.ik_batch(T)
-        ok &= allowed[None, :]
-        if not ok.any():
-            continue
-        res = robot.capacity(qs[ok], check=False)
-        v = np.full(ok.shape, -1.0)
-        v[ok] = res.cap[:, k]
-        lj = np.full(ok.shape, -1)
-        lj[ok] = res.limiting[:, k]
-        b = np.argmax(v, axis=1)
-        rows = np.arange(e - s)
-        best = v[rows, b]
-        reach = best >= 0
-        val[s:e] = np.where(reach, np.maximum(best, 0.0), 0.0)
-        br[s:e] = np.where(reach, b, -1)
-        lim[s:e] = np.where(reach, lj[rows, b], -1)
-        qbest[s:e][reach] = qs[rows, b][reach]
+    if into is not None:
+        from .forcemap import build_slice_map
+
+        build_slice_map(robot, into, z, abc_deg, step=step, extent=extent, branches=branches,
+                        workers=workers)
+    workers = default_workers() if workers is None else max(1, int(workers))
+    N = P.shape[0]
+    if workers == 1 or N < 4 * chunk:
+        val, br, lim, qbest = _slice_points(robot, P, R, k, allowed, chunk)
+    else:
+        import multiprocessing as mp
+
+        _ = robot.opw  # derive (and verify) the IK geometry once, before forking
+        val = np.zeros(N)
+        br = np.full(N, -1)
+        lim = np.full(N, -1)
+        qbest = np.full((N, 6), np.nan)
+        _WORK.update(robot=robot, P=P, R=R, k=k, allowed=allowed, chunk=chunk)
+        # interleave the rows so both workers see as many reachable points
+        per = -(-N // (workers * 4))
+        parts = [(s, min(s + per, N)) for s in range(0, N, per)]
+        try:
+            ctx = mp.get_context("fork")
+            with ctx.Pool(workers) as pool:
+                for s, (v, b, li, qb) in pool.imap_unordered(_worker, parts):
+                    e = s + v.size
+                    val[s:e], br[s:e], lim[s:e], qbest[s:e] = v, b, li, qb
+        finally:
+            _WORK.clear()
     shape = X.shape
     return Slice(
         float(z), tuple(float(a) for a in abc_deg), component, xs, ys,

@@ -1,0 +1,403 @@
+"""Sampling specs of force-torque maps (paper section 4.3): what ``casp map build`` samples.
+
+A map spec is a superset of the slice spec of ``scenes/maps/figure3.yaml`` (read by
+:func:`casp_twin.heatmap.load_slice_spec`); every slice spec is a map spec. The extra fields
+(all optional) are documented in ``scenes/maps/workspace.yaml`` and ``docs/force-map.md``:
+
+* ``tool: model | cell``: the robot model's own tool (default) or the cell robot's tool block
+  (:func:`casp_twin.robot.robot_for_placement`, what placement uses);
+* ``workspace: {frame: cell | base, min: [x, y, z], max: [x, y, z]}``: a box [m] (the paper's
+  7 x 3 x 3 m above the clamping field), besides ``reach`` and a half-width;
+* ``orientations_deg: {a: [...], b: [...], c: [...]}``: a grid of A, B, C (every combination);
+* ``filters``: named joint filters besides ``branches``: ``joint_ranges`` (name -> joint and a
+  range [deg], the paper's 120 deg ranges of A1 and A3) and ``exclude`` (``overhead`` = shoulder
+  back, ``elbow_down``), the paper's dropped branches.
+
+The sample grid is always axis-aligned in the robot base frame at multiples of the step
+(x = i * step), so a map's (z, A, B, C) slice holds exactly the points of
+:func:`casp_twin.slices.compute_slice` with the same step.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .cell import (
+    _Ctx,
+    _mapping,
+    _number,
+    _show,
+    _StrictLoader,
+    _string,
+    _type_name,
+    _vector,
+    _yaml_error,
+)
+from .errors import InputError
+from .ik import LABELS
+from .statics import COMPONENTS
+
+__all__ = ["BRANCH_FILTERS", "Box", "JointFilters", "JointRange", "MapSpec", "load_map_spec"]
+
+_REQ = ("robot", "orientations_deg", "step_m", "workspace")
+_OPT = ("cell", "component", "filters", "heights_m", "tool")
+_CELL_REQ, _CELL_OPT = ("file",), ("robot",)
+_FILTER_OPT = ("branches", "joint_ranges", "exclude")
+
+#: named branch filters: name -> (what it drops, predicate on the branch code)
+BRANCH_FILTERS = {
+    "overhead": ("shoulder back (branch labels back-*)", lambda code: bool(code & 1)),
+    "elbow_down": ("elbow down (branch labels *-down-*)", lambda code: bool(code & 2)),
+}
+
+
+@dataclass(frozen=True)
+class JointRange:
+    """A named bound on one joint: ``lower <= q[joint] <= upper`` [rad], joint 0-based."""
+
+    name: str
+    joint: int
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class JointFilters:
+    """The joint filters of a spec: allowed branches, named joint ranges, dropped branches."""
+
+    branches: tuple[str, ...] | None = None
+    joint_ranges: tuple[JointRange, ...] = ()
+    exclude: tuple[str, ...] = ()
+
+    def branch_mask(self) -> np.ndarray:
+        """(8,) bool: branch codes allowed by ``branches`` and ``exclude``."""
+        m = np.array([self.branches is None or lab in self.branches for lab in LABELS])
+        for name in self.exclude:
+            pred = BRANCH_FILTERS[name][1]
+            m &= np.array([not pred(c) for c in range(8)])
+        return m
+
+    def apply(self, q: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """``ok (N, 8)`` restricted by every filter, for ``q (N, 8, 6)`` [rad]."""
+        out = ok & self.branch_mask()[None, :]
+        for jr in self.joint_ranges:
+            qj = q[..., jr.joint]
+            out &= (qj >= jr.lower - 1e-9) & (qj <= jr.upper + 1e-9)
+        return out
+
+    @property
+    def active(self) -> bool:
+        return self.branches is not None or bool(self.joint_ranges) or bool(self.exclude)
+
+    def to_dict(self) -> dict:
+        return {
+            "branches": list(self.branches) if self.branches is not None else "all",
+            "joint_ranges": {
+                jr.name: {"joint": f"A{jr.joint + 1}", "range_deg": [math.degrees(jr.lower), math.degrees(jr.upper)]}
+                for jr in self.joint_ranges
+            },
+            "exclude": list(self.exclude),
+        }
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box [m] in the cell frame or the robot base frame."""
+
+    frame: str
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    """A validated map spec (SI inside: m, rad; orientations stay KUKA A, B, C in deg)."""
+
+    source: str
+    robot: str
+    orientations: tuple[tuple[float, float, float], ...]
+    step: float
+    workspace: str | float | Box
+    heights: tuple[float, ...] | None = None
+    component: str = "fz+"
+    filters: JointFilters = field(default_factory=JointFilters)
+    tool: str = "model"
+    cell_file: Path | None = None
+    cell_robot: str | None = None
+    text: str = field(default="", repr=False, compare=False)
+
+    @property
+    def branches(self) -> tuple[str, ...] | None:
+        """Branch labels allowed by every branch filter (None: all), for :mod:`casp_twin.slices`."""
+        m = self.filters.branch_mask()
+        return None if m.all() else tuple(lab for lab, k in zip(LABELS, m, strict=True) if k)
+
+    def to_dict(self) -> dict:
+        """Canonical JSON-able form (what a map's metadata records and hashes)."""
+        ws = self.workspace
+        if isinstance(ws, Box):
+            ws = {"frame": ws.frame, "min": list(ws.lo), "max": list(ws.hi)}
+        return {
+            "robot": self.robot,
+            "tool": self.tool,
+            "cell": None if self.cell_file is None else {"file": self.cell_file.name, "robot": self.cell_robot},
+            "workspace": ws,
+            "heights_m": list(self.heights) if self.heights is not None else None,
+            "orientations_deg": [list(o) for o in self.orientations],
+            "step_m": self.step,
+            "filters": self.filters.to_dict(),
+        }
+
+    def sha256(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    def load_cell(self):
+        """The cell and the name of its robot (``(None, None)`` without a cell)."""
+        if self.cell_file is None:
+            return None, None
+        from .cell import load_cell
+
+        cell = load_cell(self.cell_file)
+        c = _Ctx(self.source, "cell.robot")
+        name = self.cell_robot
+        if name is None:
+            if len(cell.robots) != 1:
+                raise c.fail(f"is required: the cell {self.cell_file} has robots {', '.join(cell.robot_names)}")
+            name = cell.robots[0].name
+        if name not in cell.robot_names:
+            raise c.fail(f"must be a robot of {self.cell_file} ({', '.join(cell.robot_names)}), got {name!r}")
+        model = cell.robot(name).model
+        if model != self.robot:
+            raise c.fail(f"must be a {self.robot} (the spec's robot), got {name!r}, a {model}")
+        return cell, name
+
+    def load_robot(self):
+        """The :class:`casp_twin.robot.Robot` the map is built for (with the cell's tool when
+        ``tool`` is ``cell``)."""
+        from .robot import load_robot, robot_for_placement
+
+        if self.tool == "cell":
+            cell, name = self.load_cell()
+            return robot_for_placement(cell.robot(name))
+        return load_robot(self.robot)
+
+    def grid(self, robot, cell=None, cell_robot: str | None = None):
+        """The sample positions in the robot base frame.
+
+        Returns:
+            idx: (M, 3) int grid indices (ix, iy, iz); x = ix * step, y = iy * step, z =
+                ``zs[iz]``.
+            zs: (nz,) heights [m] in the base frame.
+        """
+        from .heatmap import slice_extent
+
+        s = self.step
+        ws = self.workspace
+        if isinstance(ws, Box):
+            lo, hi = np.array(ws.lo), np.array(ws.hi)
+            if ws.frame == "cell":
+                if cell is None:
+                    raise InputError(f"{self.source}: workspace.frame 'cell' needs a cell (the 'cell' field)")
+                corners = np.array(list(itertools.product(*zip(lo, hi, strict=True))))
+                cb = cell.cell_to_base(cell_robot, corners)
+                blo, bhi = cb.min(axis=0), cb.max(axis=0)
+            else:
+                blo, bhi = lo, hi
+            i0 = np.ceil(blo / s - 1e-9).astype(int)
+            i1 = np.floor(bhi / s + 1e-9).astype(int)
+            if self.heights is not None:
+                zs = np.array(self.heights, dtype=float)
+            else:
+                zs = np.arange(i0[2], i1[2] + 1) * s
+            ix, iy, iz = np.meshgrid(
+                np.arange(i0[0], i1[0] + 1), np.arange(i0[1], i1[1] + 1), np.arange(zs.size), indexing="ij"
+            )
+            idx = np.column_stack([ix.ravel(), iy.ravel(), iz.ravel()])
+            if ws.frame == "cell":
+                P = np.column_stack([idx[:, 0] * s, idx[:, 1] * s, zs[idx[:, 2]]])
+                pc = cell.base_to_cell(cell_robot, P)
+                tol = 1e-9
+                inside = np.all((pc >= lo - tol) & (pc <= hi + tol), axis=1)
+                if self.heights is not None:  # explicit heights are base-frame heights
+                    inside = np.all((pc[:, :2] >= lo[:2] - tol) & (pc[:, :2] <= hi[:2] + tol), axis=1)
+                idx = idx[inside]
+            # order by z, then y, then x (the slices' row order)
+            order = np.lexsort((idx[:, 0], idx[:, 1], idx[:, 2]))
+            return idx[order], zs
+        if ws == "reach":
+            ext = max(slice_extent(robot, abc, "reach", s) for abc in self.orientations)
+        else:
+            ext = float(ws)
+        n = int(np.floor(ext / s + 1e-9))
+        zs = np.array(self.heights, dtype=float)
+        iz, iy, ix = np.meshgrid(np.arange(zs.size), np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+        return np.column_stack([ix.ravel(), iy.ravel(), iz.ravel()]), zs
+
+
+def _list(value, ctx: _Ctx, what: str) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise ctx.fail(f"must be a list of {what}, got {_show(value)} ({_type_name(value)})")
+    if not value:
+        raise ctx.fail(f"must list at least one of {what}, got an empty list")
+    return list(value)
+
+
+def _positive(value, ctx: _Ctx, unit: str) -> float:
+    v = _number(value, ctx, unit)
+    if not v > 0:
+        raise ctx.fail(f"must be > 0 {unit}, got {_show(value)}")
+    return v
+
+
+def _joint(value, ctx: _Ctx) -> int:
+    if isinstance(value, str) and value.upper().startswith("A") and value[1:].isdigit():
+        j = int(value[1:])
+    elif isinstance(value, int) and not isinstance(value, bool):
+        j = value
+    else:
+        raise ctx.fail(f"must be a joint A1..A6 (or 1..6), got {_show(value)}")
+    if not 1 <= j <= 6:
+        raise ctx.fail(f"must be a joint A1..A6 (or 1..6), got {_show(value)}")
+    return j - 1
+
+
+def _filters(value, ctx: _Ctx) -> JointFilters:
+    f = _mapping(value, ctx, (), _FILTER_OPT)
+    branches = None
+    b = f.get("branches", "all")
+    bc = ctx.key("branches")
+    if b != "all":
+        items = _list(b, bc, "branch labels (or 'all')")
+        for i, lab in enumerate(items):
+            if lab not in LABELS:
+                raise bc.index(i).fail(f"must be a branch label ({', '.join(LABELS)}), got {_show(lab)}")
+        branches = tuple(items)
+    ranges = []
+    if f.get("joint_ranges") is not None:
+        jc = ctx.key("joint_ranges")
+        jr = f["joint_ranges"]
+        if not isinstance(jr, dict):
+            raise jc.fail(f"must be a mapping name -> {{joint: A1, range_deg: [lo, hi]}}, got {_show(jr)}")
+        for name, item in jr.items():
+            nc = jc.key(str(name))
+            _string(name, nc, identifier=True)
+            d = _mapping(item, nc, ("joint", "range_deg"))
+            j = _joint(d["joint"], nc.key("joint"))
+            lo, hi = _vector(d["range_deg"], nc.key("range_deg"), 2, "deg")
+            if not lo < hi:
+                raise nc.key("range_deg").fail(f"must be [lower, upper] with lower < upper [deg], got {[lo, hi]}")
+            ranges.append(JointRange(str(name), j, math.radians(lo), math.radians(hi)))
+    exclude = []
+    if f.get("exclude") is not None:
+        ec = ctx.key("exclude")
+        for i, name in enumerate(_list(f["exclude"], ec, "branch filter names")):
+            if name not in BRANCH_FILTERS:
+                raise ec.index(i).fail(
+                    f"must be a branch filter ({', '.join(BRANCH_FILTERS)}), got {_show(name)}"
+                )
+            exclude.append(name)
+    jf = JointFilters(branches, tuple(ranges), tuple(exclude))
+    if not jf.branch_mask().any():
+        raise ctx.fail("leave no IK branch: the branches and exclude filters drop all eight")
+    return jf
+
+
+def _orientations(value, ctx: _Ctx) -> tuple[tuple[float, float, float], ...]:
+    if isinstance(value, dict):
+        d = _mapping(value, ctx, ("a", "b", "c"))
+        axes = []
+        for k in ("a", "b", "c"):
+            kc = ctx.key(k)
+            axes.append([_number(v, kc.index(i), "deg") for i, v in enumerate(_list(d[k], kc, "angles [deg]"))])
+        return tuple(itertools.product(*axes))
+    return tuple(
+        _vector(v, ctx.index(i), 3, "deg") for i, v in enumerate(_list(value, ctx, "[A, B, C] [deg]"))
+    )
+
+
+def load_map_spec(path: str | Path) -> MapSpec:
+    """Read and validate a map spec; every problem is a one-line :class:`InputError`
+    ``<file>: <field> <rule>, got <value>``."""
+    src = str(path)
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{src}: map spec file not found")
+    if p.is_dir():
+        raise InputError(f"{src}: is a directory, expected a map spec YAML file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"{src}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise InputError(f"{src}: cannot read map spec: {e.strerror or e}") from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise _yaml_error(src, e) from None
+    root = _Ctx(src, "")
+    if not isinstance(data, dict):
+        what = "an empty document" if data is None else f"{_show(data)} ({_type_name(data)})"
+        raise root.fail(f"a map spec must be a mapping with keys {', '.join(_REQ)}; got {what}")
+    d = _mapping(data, root, _REQ, _OPT)
+    robot = _string(d["robot"], root.key("robot"))
+    orients = _orientations(d["orientations_deg"], root.key("orientations_deg"))
+    component = d.get("component", "fz+")
+    if component not in COMPONENTS:
+        raise root.key("component").fail(f"must be one of {' '.join(COMPONENTS)}, got {_show(component)}")
+    step = _positive(d["step_m"], root.key("step_m"), "m")
+    heights = None
+    if d.get("heights_m") is not None:
+        hc = root.key("heights_m")
+        heights = tuple(_number(v, hc.index(i), "m") for i, v in enumerate(_list(d["heights_m"], hc, "heights [m]")))
+    ws = d["workspace"]
+    wc = root.key("workspace")
+    if isinstance(ws, dict):
+        w = _mapping(ws, wc, ("min", "max"), ("frame",))
+        frame = w.get("frame", "base")
+        if frame not in ("cell", "base"):
+            raise wc.key("frame").fail(f"must be 'cell' or 'base', got {_show(frame)}")
+        lo = _vector(w["min"], wc.key("min"), 3, "m")
+        hi = _vector(w["max"], wc.key("max"), 3, "m")
+        for k in range(3):
+            if not lo[k] < hi[k]:
+                raise wc.fail(f"min must be below max in every axis, got min {list(lo)}, max {list(hi)}")
+        workspace: str | float | Box = Box(frame, lo, hi)
+        n_pts = np.prod([(hi[k] - lo[k]) / step + 1 for k in range(3)])
+        if n_pts > 5e7:
+            raise root.key("step_m").fail(f"gives {n_pts:.3g} positions (at most 5e7), got {step:g} m")
+    elif isinstance(ws, str):
+        if ws != "reach":
+            raise wc.fail(f"must be 'reach', a half-width > 0 m or a box {{frame, min, max}}, got {_show(ws)}")
+        workspace = "reach"
+    else:
+        workspace = _positive(ws, wc, "m")
+        if workspace / step > 5000:
+            raise root.key("step_m").fail(f"must give at most 5000 points per half-axis, got {workspace:g} m / {step:g} m")
+    if not isinstance(workspace, Box) and heights is None:
+        raise root.key("heights_m").fail("is required unless the workspace is a box")
+    filters = JointFilters()
+    if d.get("filters") is not None:
+        filters = _filters(d["filters"], root.key("filters"))
+    tool = d.get("tool", "model")
+    if tool not in ("model", "cell"):
+        raise root.key("tool").fail(f"must be 'model' or 'cell', got {_show(tool)}")
+    cell_file = cell_robot = None
+    if d.get("cell") is not None:
+        cc = root.key("cell")
+        c = _mapping(d["cell"], cc, _CELL_REQ, _CELL_OPT)
+        cell_file = p.parent / _string(c["file"], cc.key("file"))
+        if not cell_file.is_file():
+            raise cc.key("file").fail(f"must name an existing cell file (relative to the spec), got {_show(c['file'])}")
+        if "robot" in c:
+            cell_robot = _string(c["robot"], cc.key("robot"), identifier=True)
+    if cell_file is None and (tool == "cell" or (isinstance(workspace, Box) and workspace.frame == "cell")):
+        raise root.key("cell").fail("is required by tool: cell or workspace.frame: cell")
+    return MapSpec(src, robot, orients, step, workspace, heights, component, filters, tool, cell_file, cell_robot, text)
