@@ -1,0 +1,161 @@
+"""Exports (casp_twin.export): CSV/JSON columns against PyBullet's FK, KRL structure and values."""
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from casp_twin.cell import BUNDLED_CELL, load_cell
+from casp_twin.errors import InputError
+from casp_twin.export import (
+    CSV_COLUMNS,
+    KrlLoad,
+    flange_to_tcp,
+    parse_krl_dat,
+    read_trajectory_csv,
+    trajectory_dict,
+    write_krl,
+    write_trajectory_csv,
+    write_trajectory_json,
+)
+from casp_twin.poses import abc_to_matrix, pose_matrix
+from casp_twin.robot import robot_for_placement
+from casp_twin.timing import DryRunTrajectory, TimingLimits, time_joint_path, time_load_path
+
+V_TEST = 0.005 / 60
+
+
+@pytest.fixture(scope="module")
+def setup():
+    robot = robot_for_placement(load_cell(BUNDLED_CELL).robot("robot_1"))
+    lim = TimingLimits.for_robot(robot)
+    T = pose_matrix((0.50, 1.56, 1.30), (-90, 0, 180))
+    q0, b = next((q, b) for q, b in robot.ik(T) if abs(q[5]) < math.pi)
+    home = np.array(robot.home)
+    mid = 0.5 * (home + q0) + np.array([0.1, -0.1, 0.05, 0.0, 0.1, 0.0])
+    a = time_joint_path(np.array([home, mid, q0]), lim)
+    ld = time_load_path(robot, T, q0, b, [0, 0, 1], 0.0005, V_TEST, lim)  # 0.5 mm, 6 s
+    r = time_joint_path(np.array([ld.q[-1], home]), lim, phase="retreat")
+    tr = DryRunTrajectory.concat([a, ld, r])
+    return robot, lim, T, q0, home, mid, a, ld, r, tr
+
+
+def test_csv_columns_and_values_against_pybullet(setup, tmp_path):
+    from casp_twin.twin import Twin
+
+    robot, lim, T, q0, home, mid, a, ld, r, tr = setup
+    p = write_trajectory_csv(tmp_path / "trajectory.csv", robot, tr)
+    head = p.read_text().splitlines()[0]
+    assert head == "t,phase,q1,q2,q3,q4,q5,q6,x,y,z,a,b,c"
+    d = read_trajectory_csv(p)
+    assert d["t"].size == tr.t.size
+    np.testing.assert_allclose(np.diff(d["t"]), 0.012, atol=1.5e-3)
+    assert list(dict.fromkeys(d["phase"])) == ["approach", "load", "retreat"]
+    assert int((d["phase"] == "load").sum()) == ld.q.shape[0] - 1
+    np.testing.assert_allclose(d["q"], tr.q, atol=1e-9)
+    # first row home, the approach's last row the start axes, then the line up
+    np.testing.assert_allclose(d["q"][0], home, atol=1e-9)
+    i_load = int(np.flatnonzero(d["phase"] == "load")[0])
+    np.testing.assert_allclose(d["q"][i_load - 1], q0, atol=1e-9)
+    np.testing.assert_allclose(d["tcp"][i_load - 1, :3], [0.50, 1.56, 1.30], atol=1e-8)
+    ks = np.linspace(0, d["t"].size - 1, 15).astype(int)
+    with Twin() as tw:
+        name = tw.add_robot(robot, name="r")
+        for k in ks:
+            Tp = tw.tcp_pose(name, tr.q[k])
+            np.testing.assert_allclose(d["tcp"][k, :3], Tp[:3, 3], atol=2e-9)
+            # A, B, C reproduce the rotation (R = Rz(A) Ry(B) Rx(C))
+            np.testing.assert_allclose(abc_to_matrix(d["tcp"][k, 3:]), Tp[:3, :3], atol=1e-6)
+
+
+def test_json_matches_csv(setup, tmp_path):
+    robot, lim, T, q0, home, mid, a, ld, r, tr = setup
+    pj = write_trajectory_json(tmp_path / "trajectory.json", robot, tr, meta={"seed": 3})
+    pc = write_trajectory_csv(tmp_path / "trajectory.csv", robot, tr)
+    j = json.loads(pj.read_text())
+    c = read_trajectory_csv(pc)
+    assert j["columns"] == list(CSV_COLUMNS)
+    assert j["period_s"] == pytest.approx(0.012)
+    assert [s["phase"] for s in j["phases"]] == ["approach", "load", "retreat"]
+    assert sum(s["samples"] for s in j["phases"]) == len(j["t"]) == c["t"].size
+    assert j["phases"][1]["duration_s"] == pytest.approx(ld.duration)
+    np.testing.assert_allclose(np.array(j["q"]), c["q"], atol=2e-9)
+    np.testing.assert_allclose(np.array(j["xyz"]), c["tcp"][:, :3], atol=2e-9)
+    np.testing.assert_allclose(np.array(j["abc_deg"]), c["tcp"][:, 3:], atol=2e-6)
+    assert j["meta"] == {"seed": 3}
+    assert trajectory_dict(robot, tr)["joint_names"] == list(robot.joint_names)
+
+
+def test_tool_frame_hand_derived(setup):
+    robot = setup[0]
+    # tool z = flange x (flange-tool rpy 0, 90 deg, 0), TCP 0.45 m along tool z
+    T = flange_to_tcp(robot)
+    np.testing.assert_allclose(T[:3, 3], [0.45, 0, 0], atol=1e-10)  # pi/2 is written with 12 digits
+    np.testing.assert_allclose(T[:3, 2], [1, 0, 0], atol=1e-10)
+
+
+def _strip(lines):
+    return [ln.strip() for ln in lines if ln.strip()]
+
+
+def test_krl_structure_and_start_axes(setup, tmp_path):
+    robot, lim, T, q0, home, mid, a, ld, r, tr = setup
+    T_end = robot.fk(ld.q[-1])[0]
+    src, dat = write_krl(
+        tmp_path, "casp_dryrun", robot, np.array([home, mid, q0]), KrlLoad(T, T_end, V_TEST),
+        np.array([ld.q[-1], home]), header=["placement: robot_1"],
+    )
+    assert src.name == "casp_dryrun.src" and dat.name == "casp_dryrun.dat"
+    raw = src.read_bytes()
+    assert b"\r\n" in raw  # KRC files use CRLF
+    s = _strip(src.read_text().splitlines())
+    code = [ln for ln in s if not ln.startswith("&")]
+    assert code[0] == "DEF casp_dryrun( )" and code[-1] == "END"
+    assert sum(1 for ln in code if re.match(r"^DEF\b", ln)) == 1
+    assert sum(1 for ln in code if ln == "END") == 1
+    text = src.read_text()
+    assert "DRY-RUN EXPORT" in text and "FOR REVIEW" in text
+    moves = [ln for ln in code if re.match(r"^(PTP|LIN)\b", ln)]
+    assert moves == ["PTP XAP1", "PTP XAP2", "PTP XAP3", "LIN XLOAD_END", "PTP XRT1", "PTP XRT2"]
+    # the velocity is set right before the LIN, in m/s
+    i_lin = code.index("LIN XLOAD_END")
+    vel = [ln for ln in code[:i_lin] if ln.startswith("$VEL.CP")]
+    assert vel and float(vel[-1].split("=")[1]) == pytest.approx(V_TEST, rel=1e-5)
+    d = _strip(dat.read_text().splitlines())
+    dcode = [ln for ln in d if not ln.startswith("&") and not ln.startswith(";")]
+    assert dcode[0] == "DEFDAT casp_dryrun" and dcode[-1] == "ENDDAT"
+    decl = parse_krl_dat(dat)
+    # every point the program uses is declared
+    for m in moves:
+        assert m.split()[1] in decl
+    # start axes: the last approach point is q_start in degrees, the first is home
+    for k in range(6):
+        assert decl["XAP3"][f"A{k + 1}"] == pytest.approx(math.degrees(q0[k]), abs=1e-4)
+        assert decl["XAP1"][f"A{k + 1}"] == pytest.approx(math.degrees(home[k]), abs=1e-4)
+    assert set(decl["XAP1"]) == {"A1", "A2", "A3", "A4", "A5", "A6", "E1", "E2", "E3", "E4", "E5", "E6"}
+    # the LIN target in mm and deg, 0.5 mm above the start point
+    e = decl["XLOAD_END"]
+    assert (e["X"], e["Y"], e["Z"]) == pytest.approx((500.0, 1560.0, 1300.5), abs=1e-3)
+    np.testing.assert_allclose(abc_to_matrix([e["A"], e["B"], e["C"]]), T[:3, :3], atol=1e-6)
+    t = decl["TOOL_CASP"]
+    assert (t["X"], t["Y"], t["Z"], t["A"], t["B"], t["C"]) == pytest.approx((450, 0, 0, 0, 90, 0), abs=1e-4)
+
+
+def test_krl_rotary_and_errors(setup, tmp_path):
+    robot, lim, T, q0, home, *_ = setup
+    src, _ = write_krl(tmp_path, "rot", robot, q0[None], KrlLoad(T, T, math.radians(1.0), angular=True), q0[None])
+    text = src.read_text()
+    assert "$VEL.ORI1 = 1.00000000" in text and "$VEL.CP" not in text
+    with pytest.raises(InputError, match="KRL program name must start"):
+        write_krl(tmp_path, "1bad", robot, q0[None], KrlLoad(T, T, 0.1), q0[None])
+    with pytest.raises(InputError, match="at most 24"):
+        write_krl(tmp_path, "a" * 25, robot, q0[None], KrlLoad(T, T, 0.1), q0[None])
+    with pytest.raises(InputError, match="load velocity must be > 0"):
+        write_krl(tmp_path, "x", robot, q0[None], KrlLoad(T, T, 0.0), q0[None])
+    with pytest.raises(InputError, match=r"approach waypoints must have shape \(K, 6\)"):
+        write_krl(tmp_path, "x", robot, np.zeros((2, 5)), KrlLoad(T, T, 0.1), q0[None])
+    with pytest.raises(InputError, match="header must be"):
+        (tmp_path / "bad.csv").write_text("t,q1\n0,0\n")
+        read_trajectory_csv(tmp_path / "bad.csv")
