@@ -273,6 +273,29 @@ def cmd_map_heatmap(args) -> int:
     return 0
 
 
+def cmd_place(args) -> int:
+    """Where to clamp the specimen of a testing motion: exit 0 feasible, 1 infeasible."""
+    from .cell import load_cell
+    from .motion import load_motion
+    from .placement import format_report, place
+    from .poses import parse_numbers
+
+    cell = load_cell(args.cell)
+    motion = load_motion(args.motion)
+    prefer = parse_numbers(args.prefer, 2, "--prefer", " (X,Y [m], cell frame)") if args.prefer else None
+    step = parse_numbers(args.step, 1, "--step", " [m]")[0] if args.step is not None else 0.001
+    safety = parse_numbers(args.safety, 1, "--safety", "")[0] if args.safety is not None else 1.0
+    res = place(
+        cell, motion, robots=args.robot or None, force_map=args.map, top_k=args.top, step=step, safety=safety,
+        snap=args.snap, rank="nearest" if prefer else "margin", prefer_xy=prefer, fallbacks=not args.no_fallbacks,
+    )
+    if args.json:
+        print(json.dumps(res.to_json(), indent=1))
+    else:
+        print(format_report(res, cell))
+    return 0 if res.feasible else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="casp", description="casp-twin: computer aided specimen placement for robot-based component testing")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -299,6 +322,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="write the fitted parameters as YAML")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser("place", help="automatic specimen placement of a testing motion, with fallback suggestions")
+    s.add_argument("--cell", required=True, help="cell YAML (e.g. scenes/dual_cell.yaml)")
+    s.add_argument("--motion", required=True, help="testing-motion YAML (e.g. scenes/motions/tensile_25kN.yaml)")
+    s.add_argument("--map", default=None, help="prebuilt force-torque map (.sqlite) for the candidates (default: on demand)")
+    s.add_argument("--top", type=int, default=5, help="how many distinct placements to return (default 5)")
+    s.add_argument("--robot", action="append", default=None, help="only this robot of the cell (repeatable; default: all)")
+    s.add_argument("--step", default=None, help="path check step [m] (default 0.001)")
+    s.add_argument("--safety", default=None, help="required margin of the full wrench at every step (default 1.0)")
+    s.add_argument("--snap", action="store_true", help="only start points above the field's slot crossings")
+    s.add_argument("--prefer", default=None, help="rank by distance to X,Y [m] on the field (cell frame), feasible first")
+    s.add_argument("--no-fallbacks", action="store_true", help="do not search suggestions when nothing is feasible")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_place)
 
     s = sub.add_parser("demo", help="the bundled demo: the paper's case study on the dual cell")
     s.add_argument("--cell", default=None, help="cell YAML (default: scenes/dual_cell.yaml)")

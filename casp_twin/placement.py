@@ -850,7 +850,9 @@ def place(
         fallbacks: search the paper's fallbacks when nothing is feasible.
     """
     t0 = time.perf_counter()
-    top_k = int(_check_pos("top_k", top_k))
+    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
+        raise InputError(f"top_k must be an integer >= 1, got {top_k!r}")
+    top_k = int(top_k)
     step = _check_pos("step [m]", step)
     if step > 0.05:
         raise InputError(f"step must be <= 0.05 m (a path check at coarser steps proves nothing), got {step:g}")
@@ -938,3 +940,43 @@ def evaluate_start(cell, motion, robot: str, xyz_base, step: float = 0.001, safe
     pool = _Pool(np.zeros(n, int), np.tile(p, (n, 1)), codes, qs[0, codes], np.zeros(n), np.zeros(n), np.zeros(n, int), np.zeros(n, int))
     return search.rank_candidates(search.finalize(pool, list(range(n)), sched))
 
+
+
+def format_report(res: PlacementResult, cell=None) -> str:
+    """A readable table of a :class:`PlacementResult` (what ``casp place`` prints)."""
+    lines = [f"motion {res.motion}: {res.message}"]
+
+    def row(rank, c: Candidate) -> str:
+        x, y, z = c.T_base_start[:3, 3]
+        fx, fy = c.fixture_point
+        lj = "-" if c.limiting_joint is None else f"A{c.limiting_joint}"
+        return (
+            f"  {rank:>4} {c.robot:10} ({x:7.3f}, {y:7.3f}, {z:6.3f})   ({fx:6.3f}, {fy:6.3f})  "
+            f"{c.branch:16} {c.min_margin:7.3f} {lj:>5}"
+        )
+
+    head = f"  {'rank':>4} {'robot':10} {'start xyz [m, base frame]':27} {'fixture (x, y) [m]':18} {'branch':16} {'margin':>7} {'limit':>5}"
+    if res.best is not None:
+        b = res.best
+        abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in b.abc_deg)
+        lines.append(f"  start orientation A, B, C = {abc} deg; q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in b.q_start) + "] deg")
+        lines.append(f"  path: {len(b.path)} steps of {res.step * 1e3:g} mm, safety {res.safety:g}")
+        lines.append(head)
+        for i, c in enumerate([b] + list(res.alternatives)):
+            lines.append(row(i + 1, c))
+    else:
+        if res.closest is not None:
+            lines.append(head)
+            lines.append(row("best", res.closest))
+        if res.suggestions:
+            lines.append("suggestions (the motion file is unchanged; edit it to try one):")
+            for i, sg in enumerate(res.suggestions):
+                ok = "FEASIBLE" if sg.feasible else "not feasible"
+                where = ""
+                if sg.candidate is not None and sg.strategy != "reduce_load":
+                    c = sg.candidate
+                    where = f"; {c.robot} at fixture ({c.fixture_point[0]:.3f}, {c.fixture_point[1]:.3f}) m, {c.branch}"
+                lines.append(f"  {i + 1}. [{sg.strategy}] {sg.change}: margin {sg.min_margin:.3f}, {ok}{where}")
+    st = res.stats
+    lines.append(f"  searched {st.get('start_configs', 0)} start configurations, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
+    return "\n".join(lines)
