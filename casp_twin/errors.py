@@ -32,6 +32,10 @@ class InfeasibleError(CaspError):
     """A computation finished but the answer is 'not possible' (CLI exit 1)."""
 
 
+class PlanningError(InfeasibleError):
+    """No collision-free joint path: start or goal in collision, or none found in time."""
+
+
 def fmt_field(source: str | None, field: str) -> str:
     """Prefix ``field`` with ``source`` (a file name) when there is one."""
     return f"{source}: {field}" if source else field
