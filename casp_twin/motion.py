@@ -310,6 +310,18 @@ def _schema_error(data: Any, source: str | None) -> InputError | None:
     if not err.absolute_path and v == "type":
         return ctx.fail("the motion file must be a mapping with keys name, start, fixture, load_paths", err.instance)
     rule = err.schema.get("description") if isinstance(err.schema, dict) else None
+    vv = err.validator_value
+    simple = {
+        "exclusiveMinimum": lambda: f"must be > {vv:g}",
+        "minimum": lambda: f"must be >= {vv:g}",
+        "exclusiveMaximum": lambda: f"must be < {vv:g}",
+        "maximum": lambda: f"must be <= {vv:g}",
+        "type": lambda: f"must be a {vv if isinstance(vv, str) else ' or '.join(vv)}",
+        "enum": lambda: "must be one of " + ", ".join(map(str, vv)),
+        "minLength": lambda: "must be a non-empty string",
+    }
+    if not rule and v in simple:
+        rule = simple[v]()
     if v in ("minItems", "maxItems") and isinstance(err.instance, list):
         rule = (rule or "has the wrong number of entries") + f" ({len(err.instance)} given)"
     if not rule:
