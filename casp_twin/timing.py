@@ -128,6 +128,9 @@ class TimedPhase:
     cruise: np.ndarray | None = None
     velocity: float | None = None  # the test velocity of the load path [m/s or rad/s]
     angular: bool = False
+    components: list = field(default_factory=list)  # LoadComponent per load path (load only)
+    speeds: list = field(default_factory=list)  # (K,) measured rate per component
+    active: list = field(default_factory=list)  # (K,) bool: cruising and moving, per component
 
     @property
     def duration(self) -> float:
@@ -147,7 +150,8 @@ class LimitReport:
         position_ok: every sample inside [lower, upper].
         velocity_ratio, acceleration_ratio: (6,) max |qd| / limit, max |qdd| / limit, from
             finite differences of the sampled positions.
-        speed_error: largest relative TCP speed error on the load path's cruise samples (or None).
+        speed_error: largest relative speed error of any load path on its cruise samples, the
+            measured rate along (or about) its axis against its test velocity (or None).
     """
 
     position_ok: bool
@@ -257,25 +261,173 @@ def _unwrap_to(q: np.ndarray, q_prev: np.ndarray, lower, upper) -> np.ndarray:
     return out
 
 
-def load_path_poses(T_start, direction_base, s, angular: bool = False) -> np.ndarray:
-    """TCP poses (K, 4, 4) along a load path at path parameters ``s (K,)``.
+@dataclass(frozen=True)
+class LoadComponent:
+    """One load path of a (possibly superimposed) motion, in the robot base frame.
 
-    Linear: the TCP translates by ``s`` [m] along ``direction_base`` (unit, base axes), the
-    orientation fixed. Angular: the tool rotates by ``s`` [rad] about ``direction_base``
-    through the TCP.
+    Attributes:
+        axis: (3,) unit direction of travel (linear) or rotation axis through the TCP
+            (angular), base axes.
+        rate: velocity [m/s] or angular velocity [rad/s], > 0.
+        amount: length [m] or angle [rad], > 0.
+        angular: rotary load path.
     """
+
+    axis: tuple[float, float, float]
+    rate: float
+    amount: float
+    angular: bool = False
+
+    def __post_init__(self):
+        unit = "rad" if self.angular else "m"
+        for name, val, u in (("amount", self.amount, unit), ("rate", self.rate, unit + "/s")):
+            if not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val > 0):
+                what = "length" if name == "amount" and not self.angular else ("angle" if name == "amount" else "velocity")
+                raise InputError(f"load path {what} must be a finite number > 0 {u}, got {val}")
+        u_ = np.asarray(self.axis, dtype=float)
+        if u_.shape != (3,) or not np.isfinite(u_).all() or not abs(np.linalg.norm(u_) - 1) < 1e-6:
+            raise InputError(f"load path direction must be a unit 3-vector, got {u_.tolist()}")
+        object.__setattr__(self, "axis", tuple(float(v) for v in u_))
+
+    @property
+    def duration(self) -> float:
+        return float(self.amount / self.rate)
+
+
+def components_from_motion(motion) -> list[LoadComponent]:
+    """The motion's load paths as base-frame :class:`LoadComponent` (casp_twin.motion.Motion)."""
+    out = []
+    for lp in motion.load_paths:
+        axis = lp.R_load @ np.asarray(lp.direction, dtype=float)
+        if lp.rotary:
+            out.append(LoadComponent(tuple(axis), float(lp.angular_velocity), float(lp.angle), True))
+        else:
+            out.append(LoadComponent(tuple(axis), float(lp.velocity), float(lp.length), False))
+    return out
+
+
+def motion_poses(T_start, components, tau) -> np.ndarray:
+    """TCP poses (K, 4, 4) at motion times ``tau (K,)`` [s]: every component advances at its
+    rate until it has covered its amount (superimposed load paths start together).
+    Translations add; rotations about axes through the TCP compose in the listed order."""
     from scipy.spatial.transform import Rotation
 
     T0 = np.asarray(T_start, dtype=float)
-    u = np.asarray(direction_base, dtype=float)
-    s = np.asarray(s, dtype=float)
-    T = np.tile(T0, (s.size, 1, 1))
-    if angular:
-        R = Rotation.from_rotvec(s[:, None] * u[None, :]).as_matrix()
-        T[:, :3, :3] = R @ T0[:3, :3]
-    else:
-        T[:, :3, 3] = T0[:3, 3] + s[:, None] * u[None, :]
+    tau = np.asarray(tau, dtype=float)
+    T = np.tile(T0, (tau.size, 1, 1))
+    R = np.tile(np.eye(3), (tau.size, 1, 1))
+    for c in components:
+        x = c.rate * np.minimum(tau, c.duration)
+        u = np.asarray(c.axis)
+        if c.angular:
+            R = Rotation.from_rotvec(x[:, None] * u[None, :]).as_matrix() @ R
+        else:
+            T[:, :3, 3] += x[:, None] * u[None, :]
+    T[:, :3, :3] = R @ T0[:3, :3]
     return T
+
+
+def load_path_poses(T_start, direction_base, s, angular: bool = False) -> np.ndarray:
+    """TCP poses (K, 4, 4) along one load path at path parameters ``s (K,)`` [m or rad]."""
+    return motion_poses(T_start, [LoadComponent(tuple(direction_base), 1.0, max(float(np.max(s)), 1e-12), angular)], s)
+
+
+def time_motion(robot, T_start, q_start, branch: str, components, limits: TimingLimits) -> TimedPhase:
+    """Time superimposed load paths as one path parameter, the motion time ``tau(t)``.
+
+    ``tau`` ramps (Ruckig, rest to rest) to a rate of 1 s/s and cruises, so every component
+    moves at exactly its test rate while ``tau`` cruises; the ramp's acceleration and jerk
+    are the tightest of ``limits.load_acceleration / rate`` and ``limits.load_jerk / rate``.
+    The joints follow by IK on ``branch``, each sample nearest (by +-360 deg turns) to the
+    previous one, starting at ``q_start``.
+
+    Returns:
+        a :class:`TimedPhase` (phase ``load``) with ``s`` = tau [s], ``sd`` its rate,
+        ``tcp_speed`` the measured rate of the first component (along / about its axis, from
+        FK of the sampled joints), ``cruise`` where tau cruises and the first component moves,
+        and ``speeds`` / ``active`` for every component.
+
+    Raises:
+        InfeasibleError: the motion leaves the branch's reach or the joint limits.
+    """
+    from .ik import LABELS
+
+    comps = list(components)
+    if not comps:
+        raise InputError("a load phase needs at least one load path")
+    if branch not in LABELS:
+        raise InputError(f"branch must be one of {', '.join(LABELS)}, got {branch!r}")
+    q0 = np.asarray(q_start, dtype=float)
+    code = LABELS.index(branch)
+    D = max(c.duration for c in comps)
+    acc = min(limits.load_acceleration / c.rate for c in comps)
+    jerk = min(limits.load_jerk / c.rate for c in comps)
+    t, s, sd, _ = _ruckig_1d(D, 1.0, acc, jerk, limits.period)
+    T = motion_poses(T_start, comps, s)
+    qs, ok = robot.ik_batch(T)
+    if not ok[:, code].all():
+        k = int(np.argmin(ok[:, code]))
+        raise InfeasibleError(
+            f"load path leaves branch {branch} at t = {s[k]:.4g} s of {D:.4g} s of motion: "
+            f"no IK solution inside the joint limits there"
+        )
+    q = qs[:, code].copy()
+    lo, hi = robot.lower, robot.upper
+    q[0] = _unwrap_to(q[0], q0, lo, hi)
+    if np.abs(q[0] - q0).max() > 1e-6:
+        raise InfeasibleError(
+            f"q_start is not the {branch} IK solution of the start pose "
+            f"(largest joint difference {math.degrees(np.abs(q[0] - q0).max()):.4g} deg)"
+        )
+    # continuity: each sample nearest (by whole turns) to the previous one; the per-step
+    # offsets are whole turns, so a cumulative unwrap does it in one pass
+    turns = np.round(np.diff(q, axis=0) / (2 * np.pi))
+    q[1:] -= 2 * np.pi * np.cumsum(turns, axis=0)
+    q[0] = q0
+    out = (q < lo - 1e-9) | (q > hi + 1e-9)
+    if out.any():
+        k, j = np.argwhere(out)[0]
+        raise InfeasibleError(
+            f"load path: {robot.joint_names[j]} reaches {math.degrees(q[k, j]):.2f} deg at t = {t[k]:.4g} s, "
+            f"outside [{math.degrees(lo[j]):.1f}, {math.degrees(hi[j]):.1f}] deg"
+        )
+    jump = np.abs(np.diff(q, axis=0)).max(axis=0) if q.shape[0] > 1 else np.zeros(6)
+    if np.any(jump > math.radians(5)):
+        j = int(np.argmax(jump))
+        raise InfeasibleError(
+            f"load path: {robot.joint_names[j]} jumps {math.degrees(jump[j]):.2f} deg between two samples "
+            f"(near a singularity or a branch change)"
+        )
+    dt = limits.period
+    qd = np.gradient(q, dt, axis=0)
+    qdd = np.gradient(qd, dt, axis=0)
+    # measured rates from FK of the sampled joints (central differences)
+    Tq = robot.fk(q, check=False)
+    speeds, active = [], []
+    # the discrete duration stretches the profile slightly: it cruises at sd.max() <= 1
+    near = np.abs(sd - sd.max()) <= 1e-9 * sd.max()
+    for c in comps:
+        u = np.asarray(c.axis)
+        if c.angular:
+            from scipy.spatial.transform import Rotation
+
+            rel = Rotation.from_matrix(Tq[1:, :3, :3] @ np.transpose(Tq[:-1, :3, :3], (0, 2, 1))).as_rotvec()
+            step = rel @ u
+        else:
+            step = np.diff(Tq[:, :3, 3], axis=0) @ u
+        v = np.zeros(q.shape[0])
+        v[1:-1] = (step[:-1] + step[1:]) / (2 * dt)
+        a = np.zeros(q.shape[0], dtype=bool)
+        # cruising, and this component still moving on both neighbouring samples
+        a[1:-1] = near[:-2] & near[1:-1] & near[2:] & (s[2:] <= c.duration)
+        speeds.append(v)
+        active.append(a)
+    ph = TimedPhase(
+        phase="load", t=t, q=q, qd=qd, qdd=qdd, waypoint_index=np.array([0, q.shape[0] - 1]),
+        s=s, sd=sd, tcp_speed=speeds[0], cruise=active[0], velocity=comps[0].rate, angular=comps[0].angular,
+        components=comps, speeds=speeds, active=active,
+    )
+    return ph
 
 
 def time_load_path(
@@ -289,7 +441,7 @@ def time_load_path(
     limits: TimingLimits,
     angular: bool = False,
 ) -> TimedPhase:
-    """Time the load path as a path parameter at the test velocity; joints by IK.
+    """Time one load path (:func:`time_motion` with one component).
 
     Args:
         robot: the :class:`casp_twin.robot.Robot` doing the test.
@@ -298,77 +450,9 @@ def time_load_path(
         direction_base: (3,) unit direction of travel (or rotation axis) in base axes.
         length: travel [m] (or angle [rad] when ``angular``), > 0.
         velocity: test velocity [m/s] (or [rad/s]), > 0.
-        limits: joint limits (for the checks) and the load path's ramp.
-
-    Raises:
-        InfeasibleError: the line leaves the branch's reach or the joint limits, or would
-            need a joint faster than its limit.
     """
-    from .ik import LABELS
-
-    unit = "rad" if angular else "m"
-    for name, val in (("length", length), ("velocity", velocity)):
-        if not (math.isfinite(val) and val > 0):
-            raise InputError(f"load path {name} must be a finite number > 0 {unit}{'/s' if name == 'velocity' else ''}, got {val}")
-    if branch not in LABELS:
-        raise InputError(f"branch must be one of {', '.join(LABELS)}, got {branch!r}")
-    u = np.asarray(direction_base, dtype=float)
-    if u.shape != (3,) or not np.isfinite(u).all() or not abs(np.linalg.norm(u) - 1) < 1e-6:
-        raise InputError(f"load path direction must be a unit 3-vector, got {u.tolist()}")
-    q0 = np.asarray(q_start, dtype=float)
-    code = LABELS.index(branch)
-    t, s, sd, _ = _ruckig_1d(length, velocity, limits.load_acceleration, limits.load_jerk, limits.period)
-    T = load_path_poses(T_start, u, s, angular)
-    qs, ok = robot.ik_batch(T)
-    if not ok[:, code].all():
-        k = int(np.argmin(ok[:, code]))
-        raise InfeasibleError(
-            f"load path leaves branch {branch} at s = {s[k]:.4g} {unit} of {length:g} {unit}: "
-            f"no IK solution inside the joint limits there"
-        )
-    q = qs[:, code].copy()
-    lo, hi = robot.lower, robot.upper
-    q[0] = _unwrap_to(q[0], q0, lo, hi)
-    if np.abs(q[0] - q0).max() > 1e-6:
-        raise InfeasibleError(
-            f"q_start is not the {branch} IK solution of the start pose "
-            f"(largest joint difference {math.degrees(np.abs(q[0] - q0).max()):.4g} deg)"
-        )
-    # continuity: each sample nearest (by whole turns) to the previous one; the per-step
-    # offsets are integer turns, so a cumulative unwrap does it in one pass
-    d = np.diff(q, axis=0)
-    turns = np.round(d / (2 * np.pi))
-    q[1:] -= 2 * np.pi * np.cumsum(turns, axis=0)
-    q[0] = q0
-    out = (q < lo - 1e-9) | (q > hi + 1e-9)
-    if out.any():
-        k, j = np.argwhere(out)[0]
-        raise InfeasibleError(
-            f"load path: {robot.joint_names[j]} reaches {math.degrees(q[k, j]):.2f} deg at s = {s[k]:.4g} {unit}, "
-            f"outside [{math.degrees(lo[j]):.1f}, {math.degrees(hi[j]):.1f}] deg"
-        )
-    dt = limits.period
-    qd = np.gradient(q, dt, axis=0)
-    qdd = np.gradient(qd, dt, axis=0)
-    # measured TCP speed along the path, from FK of the sampled joints (central differences)
-    Tq = robot.fk(q, check=False)
-    if angular:
-        from scipy.spatial.transform import Rotation
-
-        rel = Rotation.from_matrix(Tq[1:, :3, :3] @ np.transpose(Tq[:-1, :3, :3], (0, 2, 1))).as_rotvec()
-        step = rel @ u
-    else:
-        step = np.diff(Tq[:, :3, 3], axis=0) @ u
-    speed = np.zeros(q.shape[0])
-    speed[1:-1] = (step[:-1] + step[1:]) / (2 * dt)
-    cruise = np.zeros(q.shape[0], dtype=bool)
-    # cruising where the parameter's rate is constant on both neighbours
-    near = np.abs(sd - sd.max()) <= 1e-9 * max(sd.max(), 1e-300)
-    cruise[1:-1] = near[:-2] & near[1:-1] & near[2:]
-    return TimedPhase(
-        phase="load", t=t, q=q, qd=qd, qdd=qdd, waypoint_index=np.array([0, q.shape[0] - 1]),
-        s=s, sd=sd, tcp_speed=speed, cruise=cruise, velocity=float(velocity), angular=angular,
-    )
+    c = LoadComponent(tuple(np.asarray(direction_base, dtype=float).tolist()), velocity, length, angular)
+    return time_motion(robot, T_start, q_start, branch, [c], limits)
 
 
 # ------------------------------------------------------------------------- checks
@@ -400,14 +484,16 @@ def check_limits(robot, phase: TimedPhase, limits: TimingLimits, rtol: float = 1
         if r[j] > 1 + rtol:
             msgs.append(f"{phase.phase}: {robot.joint_names[j]} {name} reaches {r[j]:.4f} x its limit")
     err = None
-    if phase.phase == "load" and phase.tcp_speed is not None:
-        c = phase.cruise
-        if not c.any():
-            msgs.append("load: the path parameter never cruises at the test velocity")
-        else:
-            err = float(np.abs(phase.tcp_speed[c] / phase.velocity - 1).max())
-            if err > SPEED_TOLERANCE:
-                msgs.append(f"load: TCP speed differs from the test velocity by {100 * err:.3f} % (> 1 %)")
+    if phase.phase == "load" and phase.components:
+        for i, (comp, v, act) in enumerate(zip(phase.components, phase.speeds, phase.active, strict=True)):
+            what = "angular speed" if comp.angular else "TCP speed"
+            if not act.any():
+                msgs.append(f"load path {i}: the path parameter never cruises at the test velocity")
+                continue
+            e = float(np.abs(v[act] / comp.rate - 1).max())
+            err = e if err is None else max(err, e)
+            if e > SPEED_TOLERANCE:
+                msgs.append(f"load path {i}: {what} differs from the test velocity by {100 * e:.3f} % (> 1 %)")
     return LimitReport(not bad.any(), vr, ar, err, tuple(msgs))
 
 

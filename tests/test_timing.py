@@ -229,3 +229,29 @@ def test_errors(robot, limits, start):
         TimingLimits((1, 1, 0, 1, 1, 1), (1,) * 6, (1,) * 6)
     with pytest.raises(InputError, match="velocity_scale must be in"):
         TimingLimits.for_robot(robot, velocity_scale=1.5)
+
+
+def test_superimposed_motion_from_file(robot, limits, start):
+    """scenes/motions/tension_torsion.yaml: 5 mm at 2 mm/min and 30 deg at 12 deg/min together."""
+    from pathlib import Path
+
+    from scipy.spatial.transform import Rotation
+
+    from casp_twin.motion import load_motion
+    from casp_twin.timing import components_from_motion, time_motion
+
+    m = load_motion(Path(__file__).resolve().parent.parent / "scenes" / "motions" / "tension_torsion.yaml")
+    comps = components_from_motion(m)
+    assert [c.angular for c in comps] == [False, True]
+    np.testing.assert_allclose(comps[0].axis, [0, 0, 1], atol=1e-12)  # load z down, travel -z: up
+    T, q0, b = start
+    ph = time_motion(robot, T, q0, b, comps, limits)
+    rep = check_limits(robot, ph, limits)
+    assert rep.ok, rep.messages
+    assert rep.speed_error < 0.01
+    assert all(a.sum() > 1000 for a in ph.active)
+    Tq = robot.fk(ph.q[[0, -1]], check=False)
+    np.testing.assert_allclose(Tq[1, :3, 3] - Tq[0, :3, 3], 0.005 * np.asarray(comps[0].axis), atol=1e-9)
+    rel = Rotation.from_matrix(Tq[1, :3, :3] @ Tq[0, :3, :3].T).as_rotvec()
+    np.testing.assert_allclose(rel, math.radians(30) * np.asarray(comps[1].axis), atol=1e-9)
+    assert ph.duration == pytest.approx(150.0, abs=0.1)
