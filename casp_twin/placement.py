@@ -487,10 +487,13 @@ class _Search:
         xyz = np.asarray(rows.xyz, dtype=float).reshape(-1, 3)
         q = np.asarray(rows.q, dtype=float).reshape(-1, 6)
         cap = np.asarray(rows.cap, dtype=float).reshape(-1, 12)
-        code = np.array([LABELS.index(b) if b in LABELS else -1 for b in rows.branch], dtype=int)
+        if hasattr(rows, "code"):
+            code = np.asarray(rows.code, dtype=int).reshape(-1)
+        else:
+            code = np.array([LABELS.index(b) if b in LABELS else -1 for b in rows.branch], dtype=int)
         self.stats["map_rows"] = int(len(xyz))
         w = sched.w
-        nz = np.flatnonzero(np.abs(w) > 0)
+        nz = np.flatnonzero(np.abs(w) > 1e-9 * max(float(np.max(np.abs(w))), 1e-300))
         keep = code >= 0
         if len(nz) == 1:
             # eq. (7): for a one-component wrench the per-axis bound is exact
