@@ -333,62 +333,62 @@ def _fixture_yaw(T_cell_base: np.ndarray, R0: np.ndarray) -> float:
 def _path_check(rc: _RobotCtx, p0: np.ndarray, code: np.ndarray, q0: np.ndarray, sched: Schedule, idx: np.ndarray, max_joint_step: float, keep: bool = False):
     """Check candidates along the steps ``idx`` (ascending, starting at 0), vectorised.
 
-    Returns ``minm (P,)``, ``lim (P,)`` 0-based (-1 none), ``fail (P,)`` codes, and when
-    ``keep`` the joint path ``(P, len(idx), 6)`` and per-step margins / limiting joints.
+    IK of every (candidate, step) pose and the margins run as one batch each; only the
+    choice of the solution nearest the previous configuration walks the steps in order.
+
+    Returns ``minm (P,)`` (-inf where the path fails), ``lim (P,)`` 0-based (-1 none),
+    ``fail (P,)`` codes, and when ``keep`` the joint path ``(P, S, 6)`` (NaN after a failure),
+    per-step margins ``(P, S)`` and limiting joints ``(P, S)``.
     """
     robot = rc.robot
-    P = p0.shape[0]
+    P, S = p0.shape[0], len(idx)
     lo, hi = robot.lower, robot.upper
-    minm = np.full(P, np.inf)
-    lim = np.full(P, -1)
     fail = np.zeros(P, dtype=int)
-    qpath = np.full((P, len(idx), 6), np.nan) if keep else None
-    mpath = np.zeros((P, len(idx))) if keep else None
-    lpath = np.full((P, len(idx)), -1) if keep else None
-    prev = q0.copy()
-    alive = np.ones(P, dtype=bool)
-    kprev = 0
-    for col, k in enumerate(idx):
-        a = np.flatnonzero(alive)
-        if a.size == 0:
-            break
-        if k == 0:
-            q = q0[a]
-        else:
-            T = np.zeros((a.size, 4, 4))
-            T[:, :3, :3] = sched.R[k] @ sched.R0
-            T[:, :3, 3] = p0[a] + sched.d[k]
-            T[:, 3, 3] = 1.0
-            qs, ok = _ik.ik_base(robot.kin, robot.opw, T)
-            ar = np.arange(a.size)
-            qb = qs[ar, code[a]]
-            okb = ok[ar, code[a]]
-            cand = qb[:, :, None] + _TURNS[None, None, :]
+    Q = np.full((P, S, 6), np.nan)
+    Q[:, 0] = q0
+    valid = np.zeros((P, S), dtype=bool)
+    valid[:, 0] = True
+    if S > 1 and P:
+        ks = np.asarray(idx[1:])
+        T = np.zeros((P, S - 1, 4, 4))
+        T[:, :, :3, :3] = (sched.R[ks] @ sched.R0)[None]
+        T[:, :, :3, 3] = p0[:, None, :] + sched.d[ks][None]
+        T[:, :, 3, 3] = 1.0
+        qs, ok = _ik.ik_base(robot.kin, robot.opw, T.reshape(-1, 4, 4))
+        rows = np.arange(P * (S - 1))
+        cb = np.repeat(code, S - 1)
+        qb = qs[rows, cb].reshape(P, S - 1, 6)
+        okb = ok[rows, cb].reshape(P, S - 1)
+        prev = q0.copy()
+        alive = np.ones(P, dtype=bool)
+        kprev = 0
+        for c in range(1, S):
+            cand = qb[:, c - 1, :, None] + _TURNS[None, None, :]
             inside = (cand >= lo[None, :, None] - 1e-9) & (cand <= hi[None, :, None] + 1e-9)
-            dist = np.where(inside, np.abs(cand - prev[a][:, :, None]), np.inf)
+            dist = np.where(inside, np.abs(cand - prev[:, :, None]), np.inf)
             t = np.argmin(dist, axis=2)
             dmin = np.take_along_axis(dist, t[..., None], axis=2)[..., 0]
             q = np.take_along_axis(cand, t[..., None], axis=2)[..., 0]
-            bad_ik = ~okb | ~np.all(np.isfinite(dmin), axis=1)
-            jump = np.max(np.where(np.isfinite(dmin), dmin, 0.0), axis=1) > max_joint_step * (k - kprev)
-            fail[a[bad_ik]] = FAIL_IK
-            fail[a[~bad_ik & jump]] = FAIL_JUMP
-            good = ~(bad_ik | jump)
-            alive[a[~good]] = False
-            a, q = a[good], np.clip(q[good], lo, hi)
-        if a.size:
-            m, j, _ = robot.wrench_margin(q, sched.w, check=False)
-            better = m < minm[a]
-            minm[a] = np.where(better, m, minm[a])
-            lim[a] = np.where(better, j, lim[a])
-            prev[a] = q
-            if keep:
-                qpath[a, col] = q
-                mpath[a, col] = m
-                lpath[a, col] = j
-        kprev = k
-    minm = np.where(fail > 0, -np.inf, minm)
-    return minm, lim, fail, qpath, mpath, lpath
+            bad_ik = ~okb[:, c - 1] | ~np.all(np.isfinite(dmin), axis=1)
+            jump = ~bad_ik & (np.max(np.where(np.isfinite(dmin), dmin, 0.0), axis=1) > max_joint_step * (idx[c] - kprev))
+            fail = np.where(alive & bad_ik, FAIL_IK, np.where(alive & jump, FAIL_JUMP, fail))
+            alive &= ~(bad_ik | jump)
+            q = np.clip(q, lo, hi)
+            prev = np.where(alive[:, None], q, prev)
+            Q[alive, c] = q[alive]
+            valid[:, c] = alive
+            kprev = idx[c]
+    M = np.full((P, S), np.inf)
+    L = np.full((P, S), -1)
+    if valid.any():
+        m, j, _ = robot.wrench_margin(Q[valid], sched.w, check=False)
+        M[valid], L[valid] = m, j
+    a = np.argmin(M, axis=1)
+    minm = np.where(fail > 0, -np.inf, M[np.arange(P), a])
+    lim = L[np.arange(P), a]
+    if not keep:
+        return minm, lim, fail, None, None, None
+    return minm, lim, fail, Q, np.where(valid, M, 0.0), L
 
 
 # --------------------------------------------------------------------------- search
