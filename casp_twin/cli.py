@@ -208,9 +208,22 @@ def cmd_map_heatmap(args) -> int:
     from .statics import COMPONENTS
 
     src = str(args.spec)
-    if src.lower().endswith((".sqlite", ".sqlite3", ".db")):
-        raise InputError(f"{src}: prebuilt maps are not supported yet: use a slice spec (e.g. scenes/maps/figure3.yaml)")
-    spec = load_slice_spec(src)
+    if _is_map_file(src):
+        return _map_heatmap_from_map(args, src)
+    try:
+        spec = load_slice_spec(src)
+    except InputError:
+        from .mapspec import load_map_spec
+
+        try:
+            load_map_spec(src)
+        except InputError:
+            raise
+        else:  # a valid map spec that is more than a slice spec: build it first
+            raise InputError(
+                f"{src}: a map spec (box workspace, joint-range or exclude filters): build it with "
+                f"`casp map build {src} --out MAP.sqlite`, then `casp map heatmap MAP.sqlite`"
+            ) from None
     if args.z is not None:
         z = parse_numbers(args.z, 1, "--z", " [m]")[0]
     elif len(spec.heights) == 1:
@@ -296,6 +309,279 @@ def cmd_place(args) -> int:
     return 0 if res.feasible else 1
 
 
+def _is_map_file(src: str) -> bool:
+    """A force map: an SQLite file (by its header) or a .sqlite/.sqlite3/.db name."""
+    if src.lower().endswith((".sqlite", ".sqlite3", ".db")):
+        return True
+    try:
+        with open(src, "rb") as fh:
+            return fh.read(16) == b"SQLite format 3\x00"
+    except OSError:
+        return False
+
+
+def _map_heatmap_from_map(args, src: str) -> int:
+    """`casp map heatmap MAP.sqlite`: a stored (z, A, B, C) plane of a prebuilt map."""
+    from .cell import load_cell
+    from .forcemap import ForceMap, slice_from_map
+    from .heatmap import render_heatmap, tool_direction, write_csv
+    from .ik import LABELS
+    from .poses import parse_numbers
+    from .statics import COMPONENTS
+
+    if args.step is not None:
+        raise InputError(f"--step {args.step}: a map has its own grid step; leave --step out with a MAP")
+    with ForceMap.open(src) as fm:
+        robot = fm.load_robot()
+        if args.z is not None:
+            z = parse_numbers(args.z, 1, "--z", " [m]")[0]
+        elif fm.heights.size == 1:
+            z = float(fm.heights[0])
+        else:
+            raise InputError(f"{src}: the map stores {fm.heights.size} heights; choose one with --z")
+        if args.abc is not None:
+            abc = tuple(parse_numbers(args.abc, 3, "--abc", " (A,B,C [deg])"))
+        elif fm.orientations.shape[0] == 1:
+            abc = tuple(float(v) for v in fm.orientations[0])
+        else:
+            raise InputError(f"{src}: the map stores {fm.orientations.shape[0]} orientations; choose one with --abc A,B,C")
+        component = args.component if args.component is not None else fm.spec.get("component", "fz+")
+        if component not in COMPONENTS:
+            raise InputError(f"--component must be one of {' '.join(COMPONENTS)}, got {component!r}")
+        branches = None
+        if args.branch != "best":
+            if args.branch not in LABELS:
+                raise InputError(f"--branch must be 'best' or a branch label ({', '.join(LABELS)}), got {args.branch!r}")
+            branches = (args.branch,)
+        direction = None if args.frame == "base" else (robot, tool_direction(component, abc))
+        sl = slice_from_map(fm, z, abc, component, branches=branches, direction6=direction)
+        cell = name = None
+        cell_file = fm.meta.get("cell_file") or ""
+        if cell_file and Path(cell_file).is_file() and fm.spec.get("cell"):
+            cell, name = load_cell(cell_file), fm.spec["cell"].get("robot")
+    peak, (px, py) = sl.peak()
+    unit = "kN*m" if component.startswith("t") else "kN"
+    iy, ix = int(np.argmin(np.abs(sl.y - py))), int(np.argmin(np.abs(sl.x - px)))
+    lj = int(sl.limiting[iy, ix])
+    print(
+        f"{src} ({robot.name}): z = {sl.z:g} m, A, B, C = {sl.abc_deg[0]:g}, {sl.abc_deg[1]:g}, {sl.abc_deg[2]:g} deg, "
+        f"{component} ({args.frame} frame), {sl.x.size} x {sl.y.size} stored points"
+    )
+    if peak > 0:
+        print(
+            f"peak {peak / 1e3:.2f} {unit} at (x, y) = ({px:.3f}, {py:.3f}) m (base frame), "
+            f"branch {sl.branch_label(iy, ix)}, limited by {_ax(lj + 1 if lj >= 0 else None)}"
+        )
+    else:
+        print("peak 0: nothing reachable with this capacity on the stored plane")
+    render_heatmap(sl, robot, args.out, cell=cell, robot_name=name, frame=args.frame)
+    print(f"wrote {args.out}")
+    if args.csv:
+        write_csv(sl, args.csv)
+        print(f"wrote {args.csv}")
+    return 0
+
+
+def cmd_map_build(args) -> int:
+    """`casp map build SPEC --out MAP.sqlite`: build or resume a force-torque map."""
+    from .forcemap import build_map
+    from .mapspec import load_map_spec
+
+    spec = load_map_spec(args.spec)
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if args.unit_size < 1:
+        raise InputError(f"--unit-size must be >= 1 pose, got {args.unit_size}")
+    try:
+        rep = build_map(spec, args.out, workers=args.workers, unit_size=args.unit_size,
+                        progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"casp: interrupted: {args.out} keeps every finished unit; run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(rep.to_json(), indent=1))
+    else:
+        rate = rep.poses / rep.seconds if rep.units_computed == rep.units_total and rep.seconds > 0 else None
+        print(
+            f"wrote {rep.path}: {rep.poses} poses, {rep.configurations} configurations, {rep.units_total} units "
+            f"({rep.units_computed} computed now{', resumed' if rep.resumed else ''}) in {rep.seconds:.1f} s"
+            + (f" ({rate:,.0f} poses/s)" if rate else "")
+        )
+    return 0
+
+
+def _map_rows_objects(rows) -> list[dict]:
+    """MapRows -> the JSON objects of `casp capacity` (plus the pose id)."""
+    from .poses import pose_matrix
+    from .robot import CapacityResult
+
+    T = np.array([pose_matrix(rows.xyz[i], rows.abc[i]) for i in range(len(rows))]).reshape(-1, 4, 4)
+    res = CapacityResult(rows.q, rows.cap, rows.limiting, rows.cond, rows.singular, rows.gravity_ok, rows.tau_g, T)
+    objs = _cap_objects(None, res, [str(b) for b in rows.branch])
+    for o, pid in zip(objs, rows.pose_id, strict=True):
+        o["pose_id"] = int(pid)
+    return objs
+
+
+def cmd_map_query(args) -> int:
+    """`casp map query MAP --pose ... | --z-range LO,HI --abc A,B,C | --q ...`."""
+    from .forcemap import ForceMap
+    from .poses import parse_numbers
+    from .statics import COMPONENTS
+
+    modes = [m for m in ("pose", "z_range", "q") if getattr(args, m) is not None]
+    if len(modes) != 1:
+        raise InputError("map query: give exactly one of --pose X,Y,Z,A,B,C, --z-range LO,HI (with --abc) and --q Q1,...,Q6")
+    with ForceMap.open(args.map) as fm:
+        if args.pose is not None:
+            v = parse_numbers(args.pose, 6, "--pose", " (X,Y,Z [m], A,B,C [deg])")
+            xyz, abc, dist, rows = fm.nearest(v[:3], v[3:])
+            _, _, ang = fm.nearest_orientation(v[3:])
+            out = {
+                "map": args.map,
+                "query": {"xyz": v[:3], "abc_deg": v[3:]},
+                "pose": {"xyz": [float(t) for t in xyz], "abc_deg": [float(t) for t in abc]},
+                "distance_m": dist,
+                "orientation_angle_deg": ang,
+                "configurations": _map_rows_objects(rows),
+            }
+            if args.json:
+                print(json.dumps(out, indent=1))
+            else:
+                print(
+                    f"nearest stored pose: xyz = [{', '.join(f'{t:.4f}' for t in xyz)}] m, abc = "
+                    f"[{', '.join(f'{t:g}' for t in abc)}] deg; {dist:.4f} m and {ang:.2f} deg from the query; "
+                    f"{len(rows)} configuration(s)"
+                )
+                _print_cap_table(out["configurations"], _RobotBound(fm))
+            return 0
+        if args.z_range is not None:
+            if args.abc is None:
+                raise InputError("--z-range needs --abc A,B,C (the orientation of the range query)")
+            lo, hi = parse_numbers(args.z_range, 2, "--z-range", " (LO,HI [m])")
+            if not lo <= hi:
+                raise InputError(f"--z-range must be LO,HI with LO <= HI [m], got {args.z_range}")
+            abc = parse_numbers(args.abc, 3, "--abc", " (A,B,C [deg])")
+            rows = fm.range(lo, hi, abc, abc_tol_deg=args.abc_tol)
+            if args.json:
+                print(json.dumps({"map": args.map, "z_range": [lo, hi], "abc_deg": abc, "count": len(rows),
+                                  "configurations": _map_rows_objects(rows)}, indent=1))
+            else:
+                n_p = len(set(rows.pose_id.tolist()))
+                print(f"{len(rows)} configuration(s) at {n_p} pose(s) with {lo:g} <= z <= {hi:g} m, "
+                      f"A, B, C within {args.abc_tol:g} deg of {', '.join(f'{t:g}' for t in abc)}")
+                if len(rows):
+                    k = COMPONENTS.index("fz+")
+                    i = int(np.argmax(rows.cap[:, k]))
+                    print(f"  largest fz+: {rows.cap[i, k] / 1e3:.2f} kN at xyz = "
+                          f"[{', '.join(f'{t:.3f}' for t in rows.xyz[i])}] m ({rows.branch[i]})")
+            return 0
+        q = parse_numbers(args.q, 6, "--q", " [deg]" if args.deg else " [rad]")
+        if args.deg:
+            q = [math.radians(t) for t in q]
+        cap = fm.m(q)
+        obj = {c: float(cap[i]) for i, c in enumerate(COMPONENTS)}
+        if args.json:
+            print(json.dumps({"map": args.map, "q": q, "m": obj}, indent=1))
+        else:
+            print("m(q) [N | N*m]: " + ", ".join(f"{c} {v:.1f}" for c, v in obj.items()))
+    return 0
+
+
+class _RobotBound:
+    """What _print_cap_table needs of a robot (the singularity bound) for a map's rows."""
+
+    def __init__(self, fm):
+        self.cond_max = float(fm.identity["calibration"]["cond_max"])
+
+
+def cmd_dryrun(args) -> int:
+    """The full-cell dry run: placement, planning, timing, exports, preview, report."""
+    from .dryrun import DryRunOptions, run_dryrun
+
+    if args.seed < 0:
+        raise InputError(f"--seed must be an integer >= 0, got {args.seed}")
+    if not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        raise InputError(f"--time-limit must be a number > 0 s, got {args.time_limit}")
+    if not (math.isfinite(args.margin) and args.margin >= 0):
+        raise InputError(f"--margin must be a number >= 0 m, got {args.margin}")
+    if not (math.isfinite(args.velocity_scale) and 0 < args.velocity_scale <= 1):
+        raise InputError(f"--velocity-scale must be in (0, 1], got {args.velocity_scale}")
+    opt = DryRunOptions(
+        seed=args.seed, time_limit=args.time_limit, planner=args.planner, margin=args.margin,
+        velocity_scale=args.velocity_scale, robot=args.robot, program=args.program,
+    )
+    res = run_dryrun(args.cell, args.motion, args.out, opt, progress=None if args.json else (lambda m: print(m, flush=True)))
+    if args.json:
+        print(json.dumps({"ok": res.ok, "reason": res.reason, "files": {k: str(v) for k, v in res.files.items()}, "numbers": res.numbers}, indent=1, default=str))
+    if res.ok:
+        if not args.json:
+            print(f"dry run OK: {len(res.files)} files in {res.out_dir} (report: {res.files['report.md']})")
+        return 0
+    print(f"casp: dry run failed: {res.reason} (report: {res.out_dir / 'report.md'})", file=sys.stderr)
+    return 1
+
+
+def cmd_preview(args) -> int:
+    """The cell (and a dry run's motion) in Meshcat: a local server or a static HTML file."""
+    import time
+
+    from .cell import BUNDLED_CELL, load_cell
+    from .preview import (
+        dryrun_scene,
+        preview_timeline,
+        recording_visualizer,
+        start_server,
+        stop_server,
+        write_static_html,
+    )
+    from .robot import robot_for_placement
+
+    cell = load_cell(args.cell or BUNDLED_CELL)
+    robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
+    scene, t, q = {}, None, None
+    if args.run:
+        tj = Path(args.run) / "trajectory.json"
+        if not tj.is_file():
+            raise InputError(f"--run {args.run}: no trajectory.json there (write one with casp dryrun --out DIR)")
+        try:
+            data = json.loads(tj.read_text())
+            scene = data["meta"]["scene"]
+
+            class _Traj:
+                t = np.asarray(data["t"], dtype=float)
+                phase = np.asarray(data["phase"], dtype=object)
+
+            q = np.asarray(data["q"], dtype=float)
+            t = preview_timeline(_Traj, args.load_seconds)
+        except (ValueError, KeyError, TypeError) as e:
+            raise InputError(f"{tj}: not a casp dryrun trajectory.json ({type(e).__name__}: {e})") from None
+        missing = [n for n in scene.get("q", {}) if n not in robots]
+        if missing:
+            raise InputError(f"{tj}: robot {missing[0]!r} is not in the cell {cell.name}; valid names: {', '.join(robots)}")
+    if args.html:
+        vis = recording_visualizer()
+        dryrun_scene(vis, cell, robots, scene, t=t, q=q)
+        write_static_html(args.html, vis, title=f"casp-twin: {cell.name}")
+        print(f"wrote {args.html}")
+        return 0
+    vis, proc, url = start_server()
+    try:
+        dryrun_scene(vis, cell, robots, scene, t=t, q=q)
+        print(f"meshcat preview of {cell.name} at {url} (127.0.0.1 only); Ctrl-C stops it", flush=True)
+        t_end = time.monotonic() + args.seconds if args.seconds else None
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(0.2)
+            if proc.poll() is not None:
+                raise CaspError(f"the meshcat server stopped (exit code {proc.returncode})")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop_server(proc)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="casp", description="casp-twin: computer aided specimen placement for robot-based component testing")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -342,10 +628,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("map", help="capacity maps: heatmaps of slices (paper Figure 3)")
+    s = sub.add_parser("map", help="force-torque maps: build, query, heatmaps (paper section 4.3, Figure 3)")
     msub = s.add_subparsers(dest="map_cmd", required=True, parser_class=_Parser)
-    h = msub.add_parser("heatmap", help="a Figure 3 style heatmap of one (z, A, B, C) slice, computed on demand")
-    h.add_argument("spec", metavar="SPEC", help="slice spec YAML (e.g. scenes/maps/figure3.yaml); prebuilt .sqlite maps: not yet")
+    b = msub.add_parser("build", help="build (or resume) a force-torque map from a sampling spec")
+    b.add_argument("spec", metavar="SPEC", help="map spec YAML (e.g. scenes/maps/workspace.yaml)")
+    b.add_argument("--out", required=True, help="the map file to write (.sqlite); an unfinished one is resumed")
+    b.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    b.add_argument("--unit-size", type=int, default=20000, help="positions per work unit / transaction (default 20000)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_map_build)
+    qp = msub.add_parser("query", help="p(e): the stored pose nearest a pose and its configurations; range; m(q)")
+    qp.add_argument("map", metavar="MAP", help="a force map (.sqlite)")
+    qp.add_argument("--pose", default=None, help="X,Y,Z,A,B,C (m, deg; KUKA ABC) in the robot's base frame")
+    qp.add_argument("--z-range", default=None, help="LO,HI [m]: every configuration with LO <= z <= HI (needs --abc)")
+    qp.add_argument("--abc", default=None, help="A,B,C [deg] of a --z-range query")
+    qp.add_argument("--abc-tol", type=float, default=0.5, help="orientation tolerance of --z-range [deg] (default 0.5)")
+    qp.add_argument("--q", default=None, help="Q1,...,Q6: m(q) of a stored configuration (rad, or deg with --deg)")
+    qp.add_argument("--deg", action="store_true", help="--q is in degrees")
+    qp.add_argument("--json", action="store_true")
+    qp.set_defaults(func=cmd_map_query)
+    h = msub.add_parser("heatmap", help="a Figure 3 style heatmap of one (z, A, B, C) slice: of a map, or on demand")
+    h.add_argument("spec", metavar="MAP|SPEC", help="a force map (.sqlite) or a slice spec YAML (e.g. scenes/maps/figure3.yaml), computed on demand")
     h.add_argument("--z", default=None, help="height Z [m] in the robot base frame (default: the spec's)")
     h.add_argument("--abc", default=None, help="tool orientation A,B,C [deg] (default: the spec's)")
     h.add_argument("--component", default=None, help="fx+ fy+ fz+ ta+ tb+ tc+ fx- ... tc- (default: the spec's)")
@@ -355,6 +659,27 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--out", required=True, help="PNG to write")
     h.add_argument("--csv", default=None, help="also write the grid as CSV: x,y,value,branch,limiting_joint")
     h.set_defaults(func=cmd_map_heatmap)
+    s = sub.add_parser("dryrun", help="full-cell dry run: placement, collision-free approach and retreat, timing, exports, preview")
+    s.add_argument("--cell", required=True, help="cell YAML (e.g. scenes/dual_cell.yaml)")
+    s.add_argument("--motion", required=True, help="testing motion YAML (e.g. scenes/motions/tensile_25kN.yaml)")
+    s.add_argument("--out", required=True, help="directory to write placement.json, trajectory.csv/.json, KRL, preview.html, heatmap.png, report.md")
+    s.add_argument("--seed", type=int, default=0, help="planner seed (default 0): the same seed repeats the run exactly")
+    s.add_argument("--robot", default=None, help="place on this robot only (default: any robot of the cell)")
+    s.add_argument("--planner", default="RRTConnect", help="OMPL planner (default RRTConnect)")
+    s.add_argument("--time-limit", type=float, default=5.0, help="planning time limit per path [s] (default 5)")
+    s.add_argument("--margin", type=float, default=0.02, help="collision clearance [m] (default 0.02)")
+    s.add_argument("--velocity-scale", type=float, default=1.0, help="approach/retreat joint speed as a fraction of the datasheet (default 1)")
+    s.add_argument("--program", default="casp_dryrun", help="KRL program name (default casp_dryrun)")
+    s.add_argument("--json", action="store_true", help="print the numbers as JSON instead of progress lines")
+    s.set_defaults(func=cmd_dryrun)
+
+    s = sub.add_parser("preview", help="3-D preview of the cell (and a dry run) in meshcat, served on 127.0.0.1 or as static HTML")
+    s.add_argument("--cell", default=None, help="cell YAML (default: scenes/dual_cell.yaml)")
+    s.add_argument("--run", default=None, help="a casp dryrun output directory: animate its trajectory")
+    s.add_argument("--html", default=None, help="write a self-contained static HTML file instead of serving")
+    s.add_argument("--seconds", type=float, default=None, help="stop the server after this many seconds (default: until Ctrl-C)")
+    s.add_argument("--load-seconds", type=float, default=6.0, help="preview seconds for the load phase (default 6)")
+    s.set_defaults(func=cmd_preview)
     return p
 
 

@@ -190,8 +190,10 @@ def rotation_angle_deg(abc1, abc2, R2: np.ndarray | None = None) -> np.ndarray:
     (``R2``: their rotation matrices, if known)."""
     R1 = pose_matrix(np.zeros(3), abc1)[:3, :3]
     R2 = _rotations(abc2) if R2 is None else R2
-    c = (np.einsum("ij,kij->k", R1, R2) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    D = np.einsum("ji,kjl->kil", R1, R2)  # R1^T R2
+    c = (np.trace(D, axis1=1, axis2=2) - 1.0) / 2.0
+    s = 0.5 * np.linalg.norm(np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], 1), axis=1)
+    return np.degrees(np.arctan2(s, c))  # atan2: accurate near 0 and 180 deg, unlike acos
 
 
 # --------------------------------------------------------------------------- reading

@@ -183,7 +183,7 @@ def test_missing_spec_and_sqlite_map_exit_2(capsys, tmp_path):
     db.write_bytes(b"SQLite format 3\x00")
     rc, _, err = run(capsys, "map", "heatmap", db, "--out", tmp_path / "x.png")
     assert rc == 2 and len(err.strip().splitlines()) == 1
-    assert "prebuilt maps are not supported yet: use a slice spec" in err
+    assert "not a readable casp force map" in err  # maps are supported now (tests/test_forcemap.py)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,615 @@
+"""Force-torque maps (casp_twin.forcemap, mapspec, fast slices): stored values against the
+kernels, nearest neighbours against brute force, kill -9 / Ctrl-C and resume against an
+uninterrupted build (checksum), a reader during a build, and every error path."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, TITAN_AVAILABLE
+
+from casp_twin.cli import main
+from casp_twin.errors import InputError
+from casp_twin.forcemap import (
+    ForceMap,
+    build_map,
+    build_slice_map,
+    rotation_angle_deg,
+    slice_from_map,
+)
+from casp_twin.heatmap import slice_extent
+from casp_twin.ik import LABELS
+from casp_twin.mapspec import load_map_spec
+from casp_twin.poses import matrix_to_abc, pose_matrix
+from casp_twin.slices import compute_slice
+from casp_twin.statics import COMPONENTS
+
+pytestmark = pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled kr1000_titan missing")
+
+ABC = (-90.0, 0.0, 180.0)
+WORKSPACE = ROOT / "scenes" / "maps" / "workspace.yaml"
+
+SMALL_SPEC = """\
+robot: kr1000_titan
+workspace: {{frame: base, min: [-1.0, 0.5, 0.8], max: [2.0, 2.5, 1.6]}}
+step_m: {step}
+orientations_deg:
+  - [-90, 0, 180]
+  - [0, 90, 0]
+filters:
+  exclude: [overhead]
+"""
+
+
+@pytest.fixture(scope="module")
+def titan():
+    from casp_twin.robot import load_robot
+
+    return load_robot("kr1000_titan")
+
+
+def write_spec(path: Path, step: float = 0.1, text: str | None = None) -> Path:
+    path.write_text(SMALL_SPEC.format(step=step) if text is None else text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fm")
+    spec = load_map_spec(write_spec(d / "small.yaml"))
+    out = d / "small.sqlite"
+    rep = build_map(spec, out, workers=2, unit_size=500)
+    return spec, out, rep
+
+
+def brute_slice(robot, z, abc, component, step, extent, branches=None):
+    """The slice the plain way: IK of every grid point, full capacity of every allowed
+    branch, best branch per point (first branch code on ties)."""
+    n = int(np.floor(extent / step + 1e-9))
+    xs = np.arange(-n, n + 1) * step
+    X, Y = np.meshgrid(xs, xs)
+    T = np.tile(np.eye(4), (X.size, 1, 1))
+    T[:, :3, :3] = pose_matrix(np.zeros(3), abc)[:3, :3]
+    T[:, :3, 3] = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
+    qs, ok = robot.ik_batch(T)
+    if branches:
+        ok &= np.array([lab in branches for lab in LABELS])[None, :]
+    k = COMPONENTS.index(component)
+    v = np.full(ok.shape, -1.0)
+    lim = np.full(ok.shape, -1)
+    res = robot.capacity(qs[ok], check=False)
+    v[ok] = res.cap[:, k]
+    lim[ok] = res.limiting[:, k]
+    b = np.argmax(v, axis=1)
+    r = np.arange(X.size)
+    best = v[r, b]
+    val = np.where(best >= 0, np.maximum(best, 0), 0.0)
+    return (val.reshape(X.shape), np.where(best >= 0, b, -1).reshape(X.shape),
+            np.where(best >= 0, lim[r, b], -1).reshape(X.shape))
+
+
+# --------------------------------------------------------------------------- on-demand slices
+
+
+@pytest.mark.parametrize(
+    "z, abc, component, branches",
+    [
+        (1.30, ABC, "fz+", None),
+        (0.50, (0.0, 90.0, 0.0), "fx-", None),
+        (2.00, (30.0, 20.0, 10.0), "tc+", ("front-up-noflip", "back-down-flip")),
+        (1.00, ABC, "fy+", ("front-down-noflip",)),
+    ],
+)
+def test_fast_slice_equals_brute_force(titan, z, abc, component, branches):
+    step = 0.06
+    ext = slice_extent(titan, abc, "reach", step)
+    val, br, lim = brute_slice(titan, z, abc, component, step, ext, branches)
+    for workers in (1, 2):
+        sl = compute_slice(titan, z, abc, component, step=step, extent=ext, branches=branches,
+                           workers=workers, chunk=2048)
+        np.testing.assert_array_equal(sl.value, val)
+        np.testing.assert_array_equal(sl.branch, br)
+        np.testing.assert_array_equal(sl.limiting, lim)
+        reach = br >= 0
+        assert reach.sum() > 100
+        # the stored best configuration reaches the grid point (FK of it)
+        T = titan.fk(sl.q[reach], check=False)
+        X, Y = np.meshgrid(sl.x, sl.y)
+        np.testing.assert_allclose(T[:, 0, 3], X[reach], atol=1e-9)
+        np.testing.assert_allclose(T[:, 1, 3], Y[reach], atol=1e-9)
+
+
+def test_slice_into_map_equals_slice(titan, tmp_path):
+    step = 0.08
+    ext = slice_extent(titan, ABC, "reach", step)
+    out = tmp_path / "slice.sqlite"
+    sl = compute_slice(titan, 1.30, ABC, "fz+", step=step, extent=ext, into=out, workers=1)
+    with ForceMap.open(out, robot=titan) as fm:
+        assert fm.complete
+        sm = slice_from_map(fm, 1.30, ABC, "fz+")
+        for f in ("x", "y", "value", "branch", "limiting", "q"):
+            np.testing.assert_array_equal(getattr(sm, f), getattr(sl, f), err_msg=f)
+        # another component: every stored branch, so any component's best equals the kernels'
+        sm2 = slice_from_map(fm, 1.30, ABC, "ta-")
+    val, br, lim = brute_slice(titan, 1.30, ABC, "ta-", step, ext)
+    np.testing.assert_array_equal(sm2.value, val)
+    np.testing.assert_array_equal(sm2.branch, br)
+    np.testing.assert_array_equal(sm2.limiting, lim)
+
+
+# --------------------------------------------------------------------------- stored values
+
+
+def test_stored_values_equal_kernels(titan, small_map):
+    spec, out, rep = small_map
+    with ForceMap.open(out, robot=titan) as fm:
+        assert fm.complete and rep.units_computed == rep.units_total
+        rows = fm.range(-10, 10, ABC)
+        rows2 = fm.range(-10, 10, (0, 90, 0))
+        nposes = fm.counts()["poses"]
+    for r in (rows, rows2):
+        assert len(r) > 500
+        res = titan.capacity(r.q)  # validates the stored q against the joint limits too
+        np.testing.assert_array_equal(r.cap, res.cap)
+        np.testing.assert_array_equal(r.limiting, res.limiting)
+        np.testing.assert_array_equal(r.cond, res.cond)
+        np.testing.assert_array_equal(r.tau_g, res.tau_g)
+        np.testing.assert_array_equal(r.singular, res.singular)
+        # FK of each stored q is its pose
+        np.testing.assert_allclose(res.T[:, :3, 3], r.xyz, atol=1e-9)
+        R = np.array([pose_matrix(np.zeros(3), a)[:3, :3] for a in r.abc])
+        np.testing.assert_allclose(res.T[:, :3, :3], R, atol=1e-9)
+        assert not np.any(r.code & 1), "overhead (shoulder back) branches are filtered out"
+    # every grid point of the box is a pose, reachable or not
+    n_grid = 31 * 21 * 9
+    assert nposes == 2 * n_grid
+    # the stored branches are exactly the IK's (limits and the filter applied)
+    sub = rows.pose_id < rows.pose_id.min() + 400
+    T = np.array([pose_matrix(p, ABC) for p in rows.xyz[sub]])
+    qs, ok = titan.ik_batch(T)
+    assert np.all(ok[np.arange(T.shape[0]), rows.code[sub]])
+    np.testing.assert_allclose(qs[np.arange(T.shape[0]), rows.code[sub]], rows.q[sub], atol=0)
+
+
+def test_nearest_equals_brute_force(small_map):
+    _, out, _ = small_map
+    rng = np.random.default_rng(7)
+    with ForceMap.open(out) as fm:
+        con = sqlite3.connect(out)
+        allp = np.array(con.execute(
+            "SELECT id, orientation_id, x, y, z FROM poses WHERE n_configs > 0").fetchall())
+        con.close()
+        for _ in range(150):
+            xyz = rng.uniform([-1.5, 0.0, 0.5], [2.5, 3.0, 2.0])
+            abc = rng.choice([ABC, (0.0, 90.0, 0.0), (-85.0, 3.0, 178.0), (10.0, 80.0, 5.0)])
+            pose_xyz, pose_abc, dist, rows = fm.nearest(xyz, abc)
+            ang = rotation_angle_deg(abc, fm.orientations)
+            oid = fm.orientation_ids[np.argmin(ang)]
+            cand = allp[allp[:, 1] == oid]
+            d = np.linalg.norm(cand[:, 2:5] - xyz, axis=1)
+            assert dist == pytest.approx(d.min(), abs=1e-12)
+            assert np.linalg.norm(pose_xyz - xyz) == pytest.approx(d.min(), abs=1e-12)
+            np.testing.assert_allclose(pose_abc, fm.orientations[np.argmin(ang)])
+            assert len(rows) >= 1 and np.all(rows.pose_id == rows.pose_id[0])
+            assert np.all(np.isin(rows.pose_id[0], cand[np.isclose(d, d.min(), atol=1e-12), 0]))
+            # m(q) is the stored row
+            for i in range(len(rows)):
+                np.testing.assert_array_equal(fm.m(rows.q[i]), rows.cap[i])
+        with pytest.raises(InputError, match="not a stored configuration"):
+            fm.m(np.zeros(6))
+
+
+def test_range_equals_brute_force(small_map):
+    _, out, _ = small_map
+    con = sqlite3.connect(out)
+    allc = np.array(con.execute(
+        "SELECT p.z, p.orientation_id, c.pose_id, c.branch FROM configs c JOIN poses p ON p.id = c.pose_id"
+    ).fetchall())
+    con.close()
+    with ForceMap.open(out) as fm:
+        rows = fm.range(1.0, 1.3, (0.2, 89.9, 0.0))
+        oid = fm.orientation_ids[1]
+        want = allc[(allc[:, 1] == oid) & (allc[:, 0] >= 1.0 - 1e-9) & (allc[:, 0] <= 1.3 + 1e-9)]
+        got = np.column_stack([rows.pose_id, rows.code])
+        np.testing.assert_array_equal(got[np.lexsort(got.T[::-1])], want[np.lexsort(want[:, 2:].T[::-1])][:, 2:])
+        assert np.all((rows.xyz[:, 2] >= 1.0 - 1e-9) & (rows.xyz[:, 2] <= 1.3 + 1e-9))
+        assert len(fm.range(1.0, 1.3, (0.0, 80.0, 0.0))) == 0  # 10 deg off: outside the tolerance
+
+
+# --------------------------------------------------------------------------- resume
+
+
+def _build_cmd(spec: Path, out: Path, unit_size: int = 150, workers: int = 2) -> list[str]:
+    code = (
+        "import sys; from casp_twin.mapspec import load_map_spec; from casp_twin.forcemap import build_map; "
+        f"build_map(load_map_spec({str(spec)!r}), {str(out)!r}, workers={workers}, unit_size={unit_size})"
+    )
+    return [sys.executable, "-c", code]
+
+
+@pytest.fixture(scope="module")
+def reference_checksum(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ref")
+    spec = write_spec(d / "s.yaml", step=0.1)
+    out = d / "ref.sqlite"
+    build_map(load_map_spec(spec), out, workers=1, unit_size=150)
+    with ForceMap.open(out) as fm:
+        return fm.checksum(), fm.counts()
+
+
+def test_partial_build_resumes_to_the_same_content(tmp_path, reference_checksum):
+    spec = load_map_spec(write_spec(tmp_path / "s.yaml", step=0.1))
+    out = tmp_path / "p.sqlite"
+    r1 = build_map(spec, out, workers=2, unit_size=150, max_units=5)
+    assert r1.units_computed == 5 and not r1.resumed
+    with ForceMap.open(out) as fm:
+        assert not fm.complete and fm.units_done == 5
+    r2 = build_map(spec, out, workers=2, unit_size=150)
+    assert r2.resumed and r2.units_computed == r2.units_total - 5
+    r3 = build_map(spec, out, workers=2, unit_size=150)  # nothing left to do
+    assert r3.units_computed == 0
+    with ForceMap.open(out) as fm:
+        assert fm.complete
+        assert (fm.checksum(), fm.counts()) == reference_checksum
+
+
+def _units_done(out: Path) -> int:
+    if not out.exists():
+        return 0
+    try:
+        con = sqlite3.connect(f"file:{out}?mode=ro", uri=True)
+        try:
+            return int(con.execute("SELECT count(*) FROM units").fetchone()[0])
+        finally:
+            con.close()
+    except sqlite3.DatabaseError:
+        return 0
+
+
+def _wait_for_progress(proc, out: Path, than: int, timeout: float = 60.0) -> bool:
+    """Wait until the build in ``proc`` has committed more than ``than`` units."""
+    t_end = time.time() + timeout
+    while time.time() < t_end and proc.poll() is None:
+        if _units_done(out) > than:
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_kill9_at_random_points_then_resume(tmp_path, reference_checksum):
+    spec = write_spec(tmp_path / "s.yaml", step=0.1)
+    out = tmp_path / "k.sqlite"
+    rng = np.random.default_rng(3)
+    kills = partial = 0
+    for _ in range(5):
+        before = _units_done(out)
+        proc = subprocess.Popen(_build_cmd(spec, out), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # kill at a random moment after the build has made progress (mid-unit or mid-commit)
+        if _wait_for_progress(proc, out, before):
+            time.sleep(float(rng.uniform(0.0, 0.15)))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait()
+        if out.exists():
+            with ForceMap.open(out) as fm:
+                if fm.complete:
+                    break
+                c = fm.counts()
+                # only whole units: every stored pose belongs to a finished unit
+                con = sqlite3.connect(out)
+                n_units_poses = con.execute("SELECT coalesce(sum(n_poses), 0) FROM units").fetchone()[0]
+                con.close()
+                assert c["poses"] == n_units_poses
+                partial += 0 < c["poses"]
+    assert kills >= 1 and partial >= 1, "no kill hit a build in progress; the test did not test anything"
+    subprocess.run(_build_cmd(spec, out), cwd=ROOT, check=True, capture_output=True)
+    with ForceMap.open(out) as fm:
+        assert fm.complete
+        assert (fm.checksum(), fm.counts()) == reference_checksum
+    con = sqlite3.connect(out)
+    assert con.execute("SELECT count(*) FROM (SELECT ix, iy, height_id, orientation_id, count(*) n FROM poses "
+                       "GROUP BY 1, 2, 3, 4 HAVING n > 1)").fetchone()[0] == 0
+    con.close()
+
+
+def test_ctrl_c_then_resume(tmp_path, reference_checksum):
+    spec = write_spec(tmp_path / "s.yaml", step=0.1)
+    out = tmp_path / "c.sqlite"
+    cli = [sys.executable, "-m", "casp_twin.cli", "map", "build", str(spec), "--out", str(out),
+           "--workers", "2", "--unit-size", "150", "--no-progress"]
+    proc = subprocess.Popen(cli, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_progress(proc, out, 0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the build finished before the interrupt")
+    assert proc.returncode == 130
+    assert "resume" in err and "Traceback" not in err
+    done = subprocess.run(cli, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "resumed" in done.stdout
+    with ForceMap.open(out) as fm:
+        assert (fm.checksum(), fm.counts()) == reference_checksum
+
+
+def test_reader_while_build_writes(tmp_path):
+    spec = write_spec(tmp_path / "s.yaml", step=0.1)
+    out = tmp_path / "r.sqlite"
+    proc = subprocess.Popen(_build_cmd(spec, out, unit_size=100, workers=1), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    seen = []
+    try:
+        t_end = time.time() + 60
+        while proc.poll() is None and time.time() < t_end:
+            if out.exists():
+                with ForceMap.open(out) as fm:
+                    n = fm.counts()["poses"]
+                    if n:
+                        xyz, _, d, rows = fm.nearest([0.5, 1.5, 1.2], ABC)
+                        assert len(rows) >= 1 and d >= 0
+                    seen.append(n)
+            time.sleep(0.05)
+        assert proc.wait(timeout=60) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    mid = [n for n in seen if n > 0]
+    assert len(set(mid)) >= 2, f"the reader saw no growing map: {seen[:10]}"
+    assert mid == sorted(mid)
+    with ForceMap.open(out) as fm:
+        assert fm.complete
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_corrupt_foreign_wrong_version_other_robot(tmp_path, small_map, titan):
+    from casp_twin.robot import Payload
+
+    _, out, _ = small_map
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(os.urandom(4096))
+    with pytest.raises(InputError, match="not a readable casp force map"):
+        ForceMap.open(junk)
+    truncated = tmp_path / "trunc.sqlite"
+    truncated.write_bytes(Path(out).read_bytes()[:8192])
+    with pytest.raises(InputError, match=r"trunc\.sqlite: not a"):
+        with ForceMap.open(truncated) as fm:
+            fm.checksum()
+    foreign = tmp_path / "foreign.sqlite"
+    con = sqlite3.connect(foreign)
+    con.execute("CREATE TABLE things (a)")
+    con.commit()
+    con.close()
+    with pytest.raises(InputError, match="without a 'meta' table"):
+        ForceMap.open(foreign)
+    con = sqlite3.connect(foreign)
+    con.execute("CREATE TABLE meta (key TEXT, value TEXT)")
+    con.execute("INSERT INTO meta VALUES ('format', 'something-else')")
+    con.commit()
+    con.close()
+    with pytest.raises(InputError, match="not a casp force map .meta.format is 'something-else'"):
+        ForceMap.open(foreign)
+    old = tmp_path / "old.sqlite"
+    old.write_bytes(Path(out).read_bytes())
+    con = sqlite3.connect(old)
+    con.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
+    con.commit()
+    con.close()
+    with pytest.raises(InputError, match="schema version 99, this casp-twin .* reads version 1"):
+        ForceMap.open(old)
+    with pytest.raises(InputError, match="no such force map"):
+        ForceMap.open(tmp_path / "missing.sqlite")
+    heavy = titan.with_tool(payload=Payload(300.0, (0.0, 0.0, 0.3)))
+    with pytest.raises(InputError, match="built for another tool"):
+        ForceMap.open(out, robot=heavy)
+    weak = titan.with_efforts(scale=(0.9,) * 6)
+    with pytest.raises(InputError, match="built for another calibration"):
+        ForceMap.open(out, robot=weak)
+    from casp_twin.robot import load_robot
+
+    kr800 = load_robot(str(ROOT / "urdf" / "kr800_r2800_2" / "kr800_r2800_2.urdf"))
+    with pytest.raises(InputError, match="built for another URDF"):
+        ForceMap.open(out, robot=kr800)
+    # CLI: exit 2, one line, no traceback
+    for bad in (junk, foreign, old):
+        rc = main(["map", "query", str(bad), "--pose", "0.5,1.5,1.3,-90,0,180"])
+        assert rc == 2
+
+
+def test_resume_with_another_spec_or_robot_is_refused(tmp_path, small_map, titan):
+    from casp_twin.robot import Payload
+
+    _, out, _ = small_map
+    other = load_map_spec(write_spec(tmp_path / "o.yaml", step=0.2))
+    with pytest.raises(InputError, match="an existing map of another spec"):
+        build_map(other, out)
+    same = load_map_spec(write_spec(tmp_path / "s.yaml", step=0.1))
+    with pytest.raises(InputError, match="built for another tool"):
+        build_map(same, out, robot=titan.with_tool(payload=Payload(10.0)))
+
+
+def test_cli_errors(tmp_path, small_map, capsys):
+    _, out, _ = small_map
+    cases = [
+        (["map", "query", str(out)], "exactly one of"),
+        (["map", "query", str(out), "--z-range", "1,2"], "needs --abc"),
+        (["map", "query", str(out), "--z-range", "2,1", "--abc", "0,0,0"], "LO <= HI"),
+        (["map", "query", str(out), "--pose", "1,2,3"], "--pose"),
+        (["map", "heatmap", str(out), "--z", "1.2", "--abc", "-90,0,180", "--step", "0.1", "--out", "x.png"], "--step"),
+        (["map", "heatmap", str(out), "--z", "7", "--abc", "-90,0,180", "--out", "x.png"], "no stored height"),
+        (["map", "heatmap", str(out), "--z", "1.2", "--abc", "0,0,0", "--out", "x.png"], "no stored orientation"),
+        (["map", "heatmap", str(out), "--out", "x.png"], "choose one with --z"),
+        (["map", "build", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "n.sqlite")], "not found"),
+        (["map", "build", str(WORKSPACE), "--out", str(tmp_path / "n.sqlite"), "--workers", "0"], "--workers"),
+    ]
+    for argv, msg in cases:
+        rc = main(argv)
+        err = capsys.readouterr().err
+        assert rc == 2, (argv, err)
+        assert len(err.strip().splitlines()) == 1 and msg in err, (argv, err)
+
+
+# --------------------------------------------------------------------------- specs
+
+
+def test_workspace_spec_and_filters(tmp_path, titan):
+    s = load_map_spec(WORKSPACE)
+    assert s.tool == "cell" and s.workspace.frame == "cell"
+    assert s.workspace.lo == (0.0, -0.25, 0.0) and s.workspace.hi == (7.0, 2.75, 3.0)
+    names = {jr.name: jr for jr in s.filters.joint_ranges}
+    assert set(names) == {"a1_120", "a3_120"}
+    for jr in names.values():
+        assert np.degrees(jr.upper - jr.lower) == pytest.approx(120.0)
+    assert s.filters.exclude == ("overhead", "elbow_down")
+    assert s.branches == ("front-up-noflip", "front-up-flip")
+    # a coarse copy of it, built: only the filtered branches, inside the ranges, over the field
+    text = WORKSPACE.read_text().replace("step_m: 0.10", "step_m: 0.35").replace("file: ../dual_cell.yaml",
+                                                                                  f"file: {ROOT / 'scenes' / 'dual_cell.yaml'}")
+    spec = load_map_spec(write_spec(tmp_path / "ws.yaml", text=text))
+    out = tmp_path / "ws.sqlite"
+    build_map(spec, out, workers=2)
+    robot = spec.load_robot()
+    cell, name = spec.load_cell()
+    with ForceMap.open(out, robot=robot) as fm:
+        assert fm.load_robot().payload == robot.payload
+        with pytest.raises(InputError, match="another tool"):
+            fm.check_robot(titan)
+        rows = fm.range(-1, 4, ABC)
+    assert len(rows) > 100
+    assert set(rows.branch) <= {"front-up-noflip", "front-up-flip"}
+    qd = np.degrees(rows.q)
+    assert qd[:, 0].min() >= -135 - 1e-6 and qd[:, 0].max() <= -15 + 1e-6
+    assert qd[:, 2].min() >= 25 - 1e-6 and qd[:, 2].max() <= 145 + 1e-6
+    pc = cell.base_to_cell(name, rows.xyz)
+    assert np.all((pc >= np.array([0, -0.25, 0]) - 1e-9) & (pc <= np.array([7, 2.75, 3]) + 1e-9))
+
+
+@pytest.mark.parametrize(
+    "patch, match",
+    [
+        (("joint: A1", "joint: A7"), r"filters\.joint_ranges\.a1_120\.joint must be a joint A1\.\.A6"),
+        (("range_deg: [-135, -15]", "range_deg: [-15, -135]"), r"a1_120\.range_deg must be \[lower, upper\]"),
+        (("exclude: [overhead, elbow_down]", "exclude: [overhead, wrist_flip]"), r"filters\.exclude\[1\] must be a branch filter"),
+        (("step_m: 0.10", "step_m: -1"), r"step_m must be > 0 m"),
+        (("frame: cell", "frame: world"), r"workspace\.frame must be 'cell' or 'base'"),
+        (("tool: cell ", "tool: gripper "), r"tool must be 'model' or 'cell'"),
+        (("min: [0.0, -0.25, 0.0]", "min: [9.0, -0.25, 0.0]"), r"workspace min must be below max"),
+    ],
+)
+def test_spec_errors(tmp_path, patch, match):
+    text = WORKSPACE.read_text()
+    assert patch[0] in text
+    p = write_spec(tmp_path / "bad.yaml", text=text.replace(patch[0], patch[1]))
+    with pytest.raises(InputError, match=match) as e:
+        load_map_spec(p)
+    assert str(p) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_figure3_spec_is_a_map_spec(titan):
+    s = load_map_spec(ROOT / "scenes" / "maps" / "figure3.yaml")
+    assert s.heights == (1.30,) and s.orientations == (ABC,) and s.workspace == "reach"
+    assert s.branches is None and not s.filters.active and s.tool == "model"
+    idx, zs = s.grid(titan)
+    ext = slice_extent(titan, ABC, "reach", 0.01)
+    n = int(np.floor(ext / 0.01 + 1e-9))
+    assert idx.shape[0] == (2 * n + 1) ** 2 and zs.tolist() == [1.30]
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def test_cli_build_query_heatmap(tmp_path, titan, capsys):
+    spec = write_spec(tmp_path / "s.yaml", step=0.1)
+    out = tmp_path / "m.sqlite"
+    assert main(["map", "build", str(spec), "--out", str(out), "--workers", "2", "--json", "--no-progress"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["units_computed"] == rep["units_total"] and rep["poses"] == 2 * 31 * 21 * 9
+    assert main(["map", "query", str(out), "--pose", "0.52,1.58,1.21,-90,0,180", "--json"]) == 0
+    q = json.loads(capsys.readouterr().out)
+    assert q["pose"]["xyz"] == pytest.approx([0.5, 1.6, 1.2]) and q["distance_m"] == pytest.approx(
+        np.linalg.norm([0.02, 0.02, 0.01]))
+    # same keys as `casp capacity --json`, and the same values
+    assert main(["capacity", "--robot", "kr1000_titan", "--pose", "0.5,1.6,1.2,-90,0,180", "--json"]) == 0
+    cap = json.loads(capsys.readouterr().out)
+    assert q["configurations"]
+    for o in q["configurations"]:
+        # `casp capacity` lists the +-360 deg turns too; the map stores one per branch
+        refs = [r for r in cap if r["branch"] == o["branch"]
+                and np.allclose(np.angle(np.exp(1j * (np.array(r["q"]) - o["q"]))), 0, atol=1e-9)]
+        ref = next(r for r in refs if np.allclose(r["q"], o["q"], atol=1e-9))
+        assert set(ref) <= set(o)
+        for key in ("f_plus", "f_minus", "t_plus", "t_minus", "q", "gravity_torque"):
+            np.testing.assert_allclose(o[key], ref[key], rtol=1e-12, atol=1e-9)
+        assert o["limiting_joint"] == ref["limiting_joint"]
+    assert main(["map", "query", str(out), "--q", ",".join(repr(v) for v in q["configurations"][0]["q"]), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)["m"]
+    assert m["fz+"] == pytest.approx(q["configurations"][0]["f_plus"][2], rel=1e-12)
+    assert main(["map", "query", str(out), "--z-range", "1.15,1.25", "--abc", "-90,0,180", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["count"] > 0 and all(abs(o["tcp_pose"]["xyz"][2] - 1.2) < 1e-9 for o in r["configurations"])
+    # heatmap of a stored plane: CSV = the on-demand kernels on the same points
+    png, grid = tmp_path / "f.png", tmp_path / "g.csv"
+    assert main(["map", "heatmap", str(out), "--z", "1.2", "--abc", "-90,0,180", "--component", "fz-",
+                 "--out", str(png), "--csv", str(grid)]) == 0
+    capsys.readouterr()
+    assert png.stat().st_size > 10000
+    import csv
+
+    with open(grid, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["x", "y", "value", "branch", "limiting_joint"]
+    pts = np.array([[float(t["x"]), float(t["y"])] for t in rows])
+    vals = np.array([float(t["value"]) for t in rows])
+    T = np.array([pose_matrix([x, y, 1.2], ABC) for x, y in pts])
+    qs, ok = titan.ik_batch(T)
+    ok &= ~(np.arange(8)[None, :] & 1).astype(bool)  # the spec's overhead filter
+    want = np.zeros(len(rows))
+    for i in np.flatnonzero(ok.any(axis=1)):
+        want[i] = titan.capacity(qs[i][ok[i]], check=False).cap[:, COMPONENTS.index("fz-")].max()
+    np.testing.assert_allclose(vals, want, rtol=1e-12, atol=1e-9)
+    assert vals.max() > 10000
+    # tool frame: fz- of the tool (z down) is base fz+
+    assert main(["map", "heatmap", str(out), "--z", "1.2", "--abc", "-90,0,180", "--component", "fz-",
+                 "--frame", "tool", "--out", str(png), "--csv", str(grid)]) == 0
+    capsys.readouterr()
+    with open(grid, newline="") as fh:
+        tool_vals = np.array([float(t["value"]) for t in csv.DictReader(fh)])
+    base_fzp = np.zeros(len(rows))
+    for i in np.flatnonzero(ok.any(axis=1)):
+        base_fzp[i] = titan.capacity(qs[i][ok[i]], check=False).cap[:, COMPONENTS.index("fz+")].max()
+    np.testing.assert_allclose(tool_vals, base_fzp, rtol=1e-9, atol=1e-6)
+
+
+def test_rotation_angle():
+    assert rotation_angle_deg((0, 0, 0), [(90, 0, 0)])[0] == pytest.approx(90)
+    assert rotation_angle_deg(ABC, [(90, 0, 0), ABC]).tolist() == pytest.approx([180.0, 0.0], abs=1e-6)
+    R = pose_matrix(np.zeros(3), (10, 20, 30))[:3, :3]
+    assert rotation_angle_deg(matrix_to_abc(R), [(10, 20, 30)])[0] == pytest.approx(0, abs=1e-6)
+
+
+def test_build_slice_map_metadata(tmp_path, titan):
+    out = tmp_path / "meta.sqlite"
+    build_slice_map(titan, out, 1.3, ABC, step=0.3, workers=1)
+    con = sqlite3.connect(out)
+    meta = dict(con.execute("SELECT key, value FROM meta").fetchall())
+    mode = con.execute("PRAGMA journal_mode").fetchone()[0]
+    con.close()
+    assert mode == "wal"
+    for key in ("format", "schema_version", "software_version", "created", "robot", "urdf_sha256", "tool",
+                "tool_sha256", "calibration", "calibration_sha256", "spec", "spec_sha256"):
+        assert meta.get(key), key
+    import hashlib
+
+    assert meta["urdf_sha256"] == hashlib.sha256(Path(titan.model.path).read_bytes()).hexdigest()
+    assert json.loads(meta["calibration"])["tau_max_nm"] == pytest.approx(titan.tau_max.tolist())
