@@ -495,10 +495,16 @@ class _Search:
         w = sched.w
         nz = np.flatnonzero(np.abs(w) > 1e-9 * max(float(np.max(np.abs(w))), 1e-300))
         keep = code >= 0
-        if len(nz) == 1:
-            # eq. (7): for a one-component wrench the per-axis bound is exact
+        single = len(nz) == 1
+        if single:
+            # eq. (7): for a one-component wrench the stored per-axis bound m(q) is exact, so the
+            # margin is a lookup; superimposed wrenches get the exact check below instead (eq. 7
+            # is neither necessary nor sufficient for them)
             k = int(nz[0]) if w[nz[0]] > 0 else int(nz[0]) + 6
-            keep &= cap[:, k] >= abs(w[nz[0]]) * self.safety
+            m_axis = cap[:, k] / abs(w[nz[0]])
+            lim_axis = np.asarray(rows.limiting, dtype=int).reshape(-1, 12)[:, k]
+            if np.any(keep & (m_axis >= self.safety)):
+                keep &= m_axis >= self.safety
         self.stats["map_prefilter_eq7"] = int(keep.sum())
         pools = []
         for ri, rc in enumerate(self.rctx):
@@ -509,7 +515,10 @@ class _Search:
             s = np.flatnonzero(ok)
             if len(s) == 0:
                 continue
-            m0, j0, _ = rc.robot.wrench_margin(q[s], w, check=False)
+            if single:
+                m0, j0 = m_axis[s], lim_axis[s]
+            else:
+                m0, j0, _ = rc.robot.wrench_margin(q[s], w, check=False)
             n = len(s)
             pools.append(_Pool(np.full(n, ri), xyz[s], code[s], q[s], m0, np.full(n, np.nan), j0, np.zeros(n, int)))
         return _Pool.cat(pools)
