@@ -114,6 +114,7 @@ class Candidate:
     path: tuple[PathStep, ...] = ()
     failure: str = ""
     feasible: bool = False
+    max_cond: float = float("nan")
 
     @property
     def z(self) -> float:
@@ -135,6 +136,7 @@ class Candidate:
             "limiting_joint": self.limiting_joint,
             "fixture_point": [float(v) for v in self.fixture_point],
             "fixture_yaw_deg": math.degrees(self.fixture_yaw),
+            "max_condition_number": _fin(self.max_cond),
         }
         if self.failure:
             out["failure"] = self.failure
@@ -198,6 +200,7 @@ class PlacementResult:
     safety: float
     step: float
     closest: Candidate | None = None
+    angle_step_deg: float = 0.5
     stats: dict = field(default_factory=dict)
     message: str = ""
 
@@ -406,10 +409,11 @@ class _Pool:
     minm: np.ndarray
     lim: np.ndarray
     fail: np.ndarray
+    cond0: np.ndarray  # condition number at the start (tie-break: the better-conditioned pose)
 
     @staticmethod
     def empty():
-        return _Pool(np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int), np.zeros((0, 6)), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+        return _Pool(np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int), np.zeros((0, 6)), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros(0))
 
     def take(self, sel):
         return _Pool(*(getattr(self, f)[sel] for f in self.__dataclass_fields__))
@@ -474,10 +478,10 @@ class _Search:
         if len(i) == 0:
             return _Pool.empty()
         q0 = qs[i, b]
-        m0, j0, _ = rc.robot.wrench_margin(q0, sched.w, check=False)
+        m0, j0, c0 = rc.robot.wrench_margin(q0, sched.w, check=False)
         self.stats["start_configs"] = self.stats.get("start_configs", 0) + len(i)
         n = len(i)
-        return _Pool(np.full(n, ri), P[i], b, q0, m0, np.full(n, np.nan), j0, np.zeros(n, int))
+        return _Pool(np.full(n, ri), P[i], b, q0, m0, np.full(n, np.nan), j0, np.zeros(n, int), c0)
 
     def from_map(self, fm, sched: Schedule) -> _Pool:
         """Start candidates from a prebuilt map: range query, field filter, eq. (7) prefilter."""
@@ -516,11 +520,11 @@ class _Search:
             if len(s) == 0:
                 continue
             if single:
-                m0, j0 = m_axis[s], lim_axis[s]
+                m0, j0, c0 = m_axis[s], lim_axis[s], np.asarray(rows.cond, dtype=float).reshape(-1)[s]
             else:
-                m0, j0, _ = rc.robot.wrench_margin(q[s], w, check=False)
+                m0, j0, c0 = rc.robot.wrench_margin(q[s], w, check=False)
             n = len(s)
-            pools.append(_Pool(np.full(n, ri), xyz[s], code[s], q[s], m0, np.full(n, np.nan), j0, np.zeros(n, int)))
+            pools.append(_Pool(np.full(n, ri), xyz[s], code[s], q[s], m0, np.full(n, np.nan), j0, np.zeros(n, int), c0))
         return _Pool.cat(pools)
 
     # ---- screening
@@ -546,7 +550,7 @@ class _Search:
             dist = np.hypot(*(C - np.asarray(self.prefer_xy)).T) if len(C) else np.zeros(0)
             feas = margin >= self.safety
             return np.lexsort((-margin, dist, ~feas))
-        return np.argsort(-margin, kind="stable")
+        return np.lexsort((pool.cond0, -np.round(margin, 6)))
 
     def distinct(self, pool: _Pool, margin, n: int) -> list[int]:
         out: list[int] = []
@@ -592,7 +596,8 @@ class _Search:
         n_ok = int(np.sum(np.all(np.isfinite(qp), axis=1)))
         steps = []
         if n_ok:
-            caps = rc.robot.capacity(qp[:n_ok], check=False).cap
+            capres = rc.robot.capacity(qp[:n_ok], check=False)
+            caps = capres.cap
             for k in range(n_ok):
                 T = np.eye(4)
                 T[:3, :3] = sched.R[k] @ sched.R0
@@ -616,6 +621,7 @@ class _Search:
             path=tuple(steps),
             failure=_FAIL_TEXT[int(fail)],
             feasible=bool(feasible),
+            max_cond=float(np.max(capres.cond)) if n_ok else float("nan"),
         )
 
     def heights(self) -> list[float]:
@@ -648,7 +654,7 @@ class _Search:
         if self.rank == "nearest" and self.prefer_xy is not None:
             px, py = self.prefer_xy
             return sorted(cands, key=lambda c: (not c.feasible, math.hypot(c.fixture_point[0] - px, c.fixture_point[1] - py), -c.min_margin))
-        return sorted(cands, key=lambda c: (not c.feasible, -c.min_margin))
+        return sorted(cands, key=lambda c: (not c.feasible, -round(c.min_margin, 6), c.max_cond))
 
 
 # --------------------------------------------------------------------------- fallbacks
@@ -917,6 +923,7 @@ def place(
         safety=safety,
         step=step,
         closest=closest,
+        angle_step_deg=float(angle_step_deg),
         stats=stats,
         message=msg,
     )
@@ -949,7 +956,7 @@ def evaluate_start(cell, motion, robot: str, xyz_base, step: float = 0.001, safe
     if len(codes) == 0:
         return []
     n = len(codes)
-    pool = _Pool(np.zeros(n, int), np.tile(p, (n, 1)), codes, qs[0, codes], np.zeros(n), np.zeros(n), np.zeros(n, int), np.zeros(n, int))
+    pool = _Pool(np.zeros(n, int), np.tile(p, (n, 1)), codes, qs[0, codes], np.zeros(n), np.zeros(n), np.zeros(n, int), np.zeros(n, int), np.zeros(n))
     return search.rank_candidates(search.finalize(pool, list(range(n)), sched))
 
 
@@ -972,7 +979,7 @@ def format_report(res: PlacementResult, cell=None) -> str:
         b = res.best
         abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in b.abc_deg)
         lines.append(f"  start orientation A, B, C = {abc} deg; q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in b.q_start) + "] deg")
-        lines.append(f"  path: {len(b.path)} steps of {res.step * 1e3:g} mm, safety {res.safety:g}")
+        lines.append(f"  path: {len(b.path)} steps ({res.step * 1e3:g} mm / {res.angle_step_deg:g} deg apart), safety {res.safety:g}")
         lines.append(head)
         for i, c in enumerate([b] + list(res.alternatives)):
             lines.append(row(i + 1, c))

@@ -142,7 +142,7 @@ def test_tensile_case_study_is_feasible_and_reverified(cell, robots, tensile, te
         assert c.feasible
         reverify(c, tensile, cell, robots)
     margins = [c.min_margin for c in [res.best] + res.alternatives]
-    assert margins == sorted(margins, reverse=True)
+    assert all(a >= b - 1e-6 for a, b in zip(margins, margins[1:], strict=False))  # ties: better conditioned first
     assert {c.robot for c in [res.best] + res.alternatives} == {"robot_1", "robot_2"}  # both considered
     assert res.stats["search_s"] > 0
 
