@@ -496,6 +496,11 @@ class _Search:
         else:
             code = np.array([LABELS.index(b) if b in LABELS else -1 for b in rows.branch], dtype=int)
         self.stats["map_rows"] = int(len(xyz))
+        if len(xyz) == 0:
+            raise InputError(
+                f"{getattr(fm, 'path', 'force map')}: has no poses with z in [{zlo:g}, {zhi:g}] m at A, B, C = "
+                f"{', '.join(f'{a:.1f}' for a in abc)} deg (the motion's start); build a map that covers them or place on demand"
+            )
         w = sched.w
         nz = np.flatnonzero(np.abs(w) > 1e-9 * max(float(np.max(np.abs(w))), 1e-300))
         keep = code >= 0
@@ -822,9 +827,13 @@ def _open_map(force_map, rctx):
         from .forcemap import ForceMap
     except ImportError:
         raise InputError(f"{force_map}: prebuilt maps need casp_twin.forcemap, which is not installed in this version") from None
-    fm = None
-    for rc in rctx:
-        fm = ForceMap.open(Path(force_map), robot=rc.robot)  # refuses another robot/tool/calibration
+    fm = ForceMap.open(Path(force_map), robot=rctx[0].robot)  # refuses another robot/tool/calibration
+    try:
+        for rc in rctx[1:]:
+            fm.check_robot(rc.robot)
+    except InputError:
+        fm.close()
+        raise
     return fm
 
 
@@ -894,7 +903,11 @@ def place(
     )
     fm = _open_map(force_map, rctx)
     sched = make_schedule(motion, step, astep)
-    cands = search.run(sched, search.heights(), top_k, fm=fm)
+    try:
+        cands = search.run(sched, search.heights(), top_k, fm=fm)
+    finally:
+        if fm is not None and fm is not force_map:
+            fm.close()
     stats["search_s"] = time.perf_counter() - t0
     feasible = [c for c in cands if c.feasible]
     best = feasible[0] if feasible else None

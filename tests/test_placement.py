@@ -303,6 +303,18 @@ def test_prebuilt_map(tmp_path, cell, robots, tensile, tensile_result):
     fm = ForceMap.open(path)
     assert place(cell, tensile, force_map=fm, top_k=1).feasible
     fm.close()
+    # a map that does not cover the motion's start, or of another tool: one-line input errors
+    with pytest.raises(InputError, match=r"has no poses with z in \[0.95, 0.95\] m"):
+        place(cell, load_motion(MOTIONS / "bending.yaml"), force_map=path)
+    import yaml
+
+    from casp_twin.cell import Cell
+
+    data = yaml.safe_load(BUNDLED_CELL.read_text())
+    data["robots"][0]["tool"]["mass_kg"] = 200
+    other = Cell.from_dict(data)
+    with pytest.raises(InputError):
+        place(other, tensile, force_map=path)
 
 
 @pytest.mark.parametrize(
