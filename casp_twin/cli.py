@@ -480,7 +480,7 @@ def cmd_map_query(args) -> int:
         q = parse_numbers(args.q, 6, "--q", " [deg]" if args.deg else " [rad]")
         if args.deg:
             q = [math.radians(t) for t in q]
-        cap = fm.m(q)
+        cap = fm.m(q, tol=args.q_tol)
         obj = {c: float(cap[i]) for i, c in enumerate(COMPONENTS)}
         if args.json:
             print(json.dumps({"map": args.map, "q": q, "m": obj}, indent=1))
@@ -646,6 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
     qp.add_argument("--abc-tol", type=float, default=0.5, help="orientation tolerance of --z-range [deg] (default 0.5)")
     qp.add_argument("--q", default=None, help="Q1,...,Q6: m(q) of a stored configuration (rad, or deg with --deg)")
     qp.add_argument("--deg", action="store_true", help="--q is in degrees")
+    qp.add_argument("--q-tol", type=float, default=1e-9, help="--q matches a stored q to this [rad] per joint (default 1e-9)")
     qp.add_argument("--json", action="store_true")
     qp.set_defaults(func=cmd_map_query)
     h = msub.add_parser("heatmap", help="a Figure 3 style heatmap of one (z, A, B, C) slice: of a map, or on demand")

@@ -394,19 +394,25 @@ class ForceMap:
             (*oids, float(z_lo) - 1e-9, float(z_hi) + 1e-9),
         ))
 
-    def m(self, q) -> np.ndarray:
+    def m(self, q, tol: float = 1e-9) -> np.ndarray:
         """The paper's m(q): the 12 stored capacities (``statics.COMPONENTS`` order) [N, N*m]
-        of a stored configuration ``q (6,)`` [rad] (to 1e-9 rad)."""
+        of the stored configuration nearest ``q (6,)`` [rad] within ``tol`` [rad] per joint."""
         q = np.asarray(q, dtype=float).reshape(6)
-        tol = 1e-9
+        if not (np.all(np.isfinite(q)) and math.isfinite(tol) and tol >= 0):
+            raise InputError(f"m(q): q must be 6 finite angles [rad] and tol >= 0, got {q.tolist()}, {tol}")
         r = self._sql(
-            "SELECT " + ", ".join(CAP_COLUMNS) + " FROM configs WHERE "
+            "SELECT " + ", ".join((*Q_COLUMNS, *CAP_COLUMNS)) + " FROM configs WHERE "
             + " AND ".join(f"{c} BETWEEN ? AND ?" for c in Q_COLUMNS),
             tuple(v for x in q for v in (x - tol, x + tol)),
         )
         if not r:
-            raise InputError(f"{self.path}: q = {np.round(q, 6).tolist()} rad is not a stored configuration (use nearest() first)")
-        return np.array(r[0], dtype=float)
+            raise InputError(
+                f"{self.path}: q = {np.round(q, 6).tolist()} rad is not a stored configuration "
+                f"(to {tol:g} rad; use nearest() first)"
+            )
+        a = np.array(r, dtype=float)
+        i = int(np.argmin(np.abs(a[:, :6] - q).max(axis=1)))
+        return a[i, 6:]
 
     def checksum(self) -> str:
         """sha256 of the map's content (poses and configurations, in id order), independent of

@@ -204,8 +204,11 @@ def test_nearest_equals_brute_force(small_map):
             # m(q) is the stored row
             for i in range(len(rows)):
                 np.testing.assert_array_equal(fm.m(rows.q[i]), rows.cap[i])
+            np.testing.assert_array_equal(fm.m(rows.q[0] + 5e-7, tol=1e-6), rows.cap[0])
         with pytest.raises(InputError, match="not a stored configuration"):
             fm.m(np.zeros(6))
+        with pytest.raises(InputError, match="not a stored configuration"):
+            fm.m(rows.q[0] + 5e-7)
 
 
 def test_range_equals_brute_force(small_map):
