@@ -195,21 +195,11 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
         infeasible, a path collides or cannot be planned, or a timing check fails.
     """
     from .cell import load_cell
-    from .collision import CollisionWorld
-    from .errors import PlanningError
-    from .export import KrlLoad, write_krl, write_trajectory_csv, write_trajectory_json
+    from .export import write_krl, write_trajectory_csv, write_trajectory_json
     from .motion import load_motion
     from .placement import place
-    from .planning import plan_joint_path
     from .robot import robot_for_placement
-    from .timing import (
-        DryRunTrajectory,
-        TimingLimits,
-        check_limits,
-        components_from_motion,
-        time_joint_path,
-        time_motion,
-    )
+    from .timing import DryRunTrajectory, check_limits, components_from_motion, time_joint_path
 
     opt = options or DryRunOptions()
     t_all = time.perf_counter()
@@ -243,81 +233,38 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
         nums["placement"] = {"feasible": False, "suggestions": [s.to_json() for s in pr.suggestions[:5]]}
         _write_report(out, res, opt)
         return res
-    cand = pr.best
     robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
-    robot = robots[cand.robot]
-    lim = TimingLimits.for_robot(robot, velocity_scale=opt.velocity_scale, period=opt.period)
-    nums["placement"] = {
-        "feasible": True,
-        "robot": cand.robot,
-        "start_pose_base": pose_dict(cand.T_base_start),
-        "start_pose_cell": pose_dict(cand.T_cell_start),
-        "q_start_deg": _deg(cand.q_start),
-        "branch": cand.branch,
-        "min_margin": float(cand.min_margin),
-        "start_margin": float(cand.path[0].margin) if cand.path else None,
-        "limiting_joint": cand.limiting_joint,
-        "fixture_point_cell": [float(v) for v in cand.fixture_point],
-        "fixture_yaw_deg": math.degrees(cand.fixture_yaw),
-        "alternatives": len(pr.alternatives),
-    }
-    _say(
-        progress,
-        f"      {cand.robot} {cand.branch}, start ({', '.join(f'{v:.3f}' for v in cand.T_base_start[:3, 3])}) m (base), "
-        f"min margin {cand.min_margin:.3f} (A{cand.limiting_joint}), fixture at cell ({cand.fixture_point[0]:.3f}, {cand.fixture_point[1]:.3f}) m",
-    )
-
-    # 2. heatmap
-    _say(progress, "[2/7] heatmap of the start slice ...")
-    nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
-    res.files["heatmap.png"] = out / "heatmap.png"
-
-    # 3. collision world
-    _say(progress, "[3/7] collision world: cell, parked robots, fixture, specimen ...")
-    f = cell.field
-    fx, fy = cand.fixture_point
-    lx, ly = motion.fixture.footprint
-    h = motion.fixture.height
-    fixture = ((float(fx), float(fy), f.surface_z + h / 2), (float(lx), float(ly), float(h)), float(cand.fixture_yaw))
-    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
-    p_top = [float(v) for v in cand.T_cell_start[:3, 3]]
-    p_bot = [float(fx), float(fy), f.surface_z + h]
-    specimen = (p_bot, p_top, diam / 2)
-    world = CollisionWorld.from_cell(
-        cell, robots, fixtures=[fixture], specimens=[(np.array(p_bot), np.array(p_top), diam / 2)],
-        margin=opt.margin, allowed=[(f"{cand.robot}/{robot.tool_link}", "specimen_0")],
-    )
-    nums["collision"] = {"margin_m": opt.margin, "fixture": {"center": list(fixture[0]), "size": list(fixture[1]), "yaw_deg": math.degrees(fixture[2])},
-                         "specimen": {"p0": p_bot, "p1": p_top, "diameter_m": diam}, "allowed": [f"{cand.robot}/{robot.tool_link} - specimen_0"]}
-    home = np.asarray(robot.home, dtype=float)
-    start_rep = world.check(cand.robot, cand.q_start)
-    if not start_rep.ok:
-        res.reason = f"the start configuration collides or is closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in start_rep.pairs)}"
-        _write_report(out, res, opt)
-        return res
-
-    # 4. timing of the load path first (its end is the retreat's start), then planning
-    _say(progress, "[4/7] load path: timing at the test velocity, IK on the branch ...")
     comps = components_from_motion(motion)
-    try:
-        load = time_motion(robot, cand.T_base_start, cand.q_start, cand.branch, comps, lim)
-    except InfeasibleError as e:
-        res.reason = f"load path: {e}"
+    cands = [pr.best] + [c for c in pr.alternatives if c.feasible]
+    nums["rejected"] = []
+    chosen = None
+    for i, cand in enumerate(cands):
+        tag = "best placement" if i == 0 else f"alternative {i}"
+        _say(
+            progress,
+            f"      {tag}: {cand.robot} {cand.branch}, start ({', '.join(f'{v:.3f}' for v in cand.T_base_start[:3, 3])}) m (base), "
+            f"min margin {cand.min_margin:.3f} (A{cand.limiting_joint}), fixture at cell ({cand.fixture_point[0]:.3f}, {cand.fixture_point[1]:.3f}) m",
+        )
+        _say(progress, f"[2/7] collision world ({tag}): cell, parked robots, fixture, specimen; start and load path ...")
+        att = _attempt(cell, motion, robots, cand, comps, opt, progress)
+        if isinstance(att, str):
+            nums["rejected"].append({"candidate": tag, "robot": cand.robot, "branch": cand.branch,
+                                     "start_xyz_base": [float(v) for v in cand.T_base_start[:3, 3]], "reason": att})
+            _say(progress, f"      rejected: {att}")
+            continue
+        chosen = (cand, att)
+        break
+    if chosen is None:
+        r0 = nums["rejected"][0]["reason"] if nums["rejected"] else "no candidate"
+        res.reason = f"none of the {len(cands)} feasible placements has a collision-free dry run; the best: {r0}"
+        nums["placement"] = _placement_numbers(pr.best, pr)
         _write_report(out, res, opt)
         return res
-    q_end = load.q[-1]
-    step_q = densify(load.q[:: max(1, load.q.shape[0] // 200)].tolist() + [q_end.tolist()])
-    nums["load_clearance"] = _clearance(world, cand.robot, step_q)
-
-    _say(progress, f"[5/7] planning approach and retreat ({opt.planner}, seed {opt.seed}) ...")
-    plans = {}
-    try:
-        plans["approach"] = plan_joint_path(world, cand.robot, home, cand.q_start, seed=opt.seed, time_limit=opt.time_limit, planner=opt.planner)
-        plans["retreat"] = plan_joint_path(world, cand.robot, q_end, home, seed=opt.seed + 1, time_limit=opt.time_limit, planner=opt.planner)
-    except PlanningError as e:
-        res.reason = f"planning: {e}"
-        _write_report(out, res, opt)
-        return res
+    cand, att = chosen
+    robot, world, load, plans, lim, fixture, specimen = (att[k] for k in ("robot", "world", "load", "plans", "lim", "fixture", "specimen"))
+    nums["placement"] = _placement_numbers(cand, pr)
+    nums["collision"] = att["collision"]
+    nums["load_clearance"] = att["load_clearance"]
     for k, pl in plans.items():
         nums[k] = {
             "waypoints": int(pl.path.shape[0]),
@@ -326,9 +273,12 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
             "validation_s": float(pl.validation_s),
             "checks": int(pl.checks),
         }
-        _say(progress, f"      {k}: {pl.path.shape[0]} waypoints, {pl.length_rad:.3f} rad, planned in {pl.planning_s:.3f} s")
 
-    # 5. timing and its checks
+    _say(progress, "[5/7] heatmap of the start slice ...")
+    nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
+    res.files["heatmap.png"] = out / "heatmap.png"
+
+    # timing and its checks
     _say(progress, "[6/7] timing, limit checks and clearances ...")
     app = time_joint_path(plans["approach"].path, lim, "approach")
     ret = time_joint_path(plans["retreat"].path, lim, "retreat")
@@ -360,24 +310,22 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     nums["load"]["clearance"] = nums.pop("load_clearance")
     nums["total_s"] = traj.duration()
 
-    # 6. exports
+    # exports
     _say(progress, "[7/7] exports: trajectory CSV/JSON, KRL, preview.html, report.md ...")
     tcp_line = [cell.base_to_cell(cand.robot, p).tolist() for p in robot.fk(load.q[:: max(1, load.q.shape[0] // 100)], check=False)[:, :3, 3]]
     scene = _scene(cell, cand, motion, robots, fixture, specimen, tcp_line)
     meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner, "scene": scene}
     res.files["trajectory.csv"] = write_trajectory_csv(out / "trajectory.csv", robot, traj)
     res.files["trajectory.json"] = write_trajectory_json(out / "trajectory.json", robot, traj, meta=meta)
-    T_end = robot.fk(q_end)[0]
-    lin = comps[0]
     header = [
         f"Motion {motion.name}; placement: {cand.robot}, branch {cand.branch}, min margin {cand.min_margin:.3f}",
         f"Start TCP (base) {', '.join(f'{1000 * v:.1f}' for v in cand.T_base_start[:3, 3])} mm; planner {opt.planner}, seed {opt.seed}",
     ]
     if len(comps) > 1:
-        header.append("Superimposed load paths: the LIN below moves to the combined end pose; check the speeds")
+        header.append("Superimposed load paths: LIN moves through poses of the combined motion at both test speeds")
     src, dat = write_krl(
-        out, opt.program, robot, plans["approach"].path, KrlLoad(cand.T_base_start, T_end, lin.rate, angular=lin.angular),
-        plans["retreat"].path, header=header, velocity_scale=opt.velocity_scale,
+        out, opt.program, robot, plans["approach"].path, krl_load(robot, load, comps), plans["retreat"].path,
+        header=header, velocity_scale=opt.velocity_scale,
     )
     res.files[src.name] = src
     res.files[dat.name] = dat
@@ -394,6 +342,97 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
         res.ok = True
     _write_report(out, res, opt)
     return res
+
+
+def krl_load(robot, load, comps):
+    """The load phase as KRL LIN poses: start, intermediate poses at most 90 deg of rotation
+    (and a twentieth of the motion) apart along the timed motion, end; the test speeds."""
+    from .export import KrlLoad
+
+    ang = sum(c.amount for c in comps if c.angular)
+    n = max(1, int(math.ceil(ang / math.radians(90.0) - 1e-9))) if ang > 0 else 1
+    if len(comps) > 1:
+        n = max(n, 20)  # superimposed paths of different durations bend the TCP path
+    idx = np.round(np.linspace(0, load.q.shape[0] - 1, n + 1)).astype(int)
+    poses = tuple(robot.fk(load.q[idx], check=False))
+    lin = [c.rate for c in comps if not c.angular]
+    rot = [c.rate for c in comps if c.angular]
+    return KrlLoad(poses, velocity=lin[0] if lin else None, angular_velocity=rot[0] if rot else None)
+
+
+def _placement_numbers(cand, pr) -> dict:
+    return {
+        "feasible": True,
+        "robot": cand.robot,
+        "start_pose_base": pose_dict(cand.T_base_start),
+        "start_pose_cell": pose_dict(cand.T_cell_start),
+        "q_start_deg": _deg(cand.q_start),
+        "branch": cand.branch,
+        "min_margin": float(cand.min_margin),
+        "start_margin": float(cand.path[0].margin) if cand.path else None,
+        "limiting_joint": cand.limiting_joint,
+        "fixture_point_cell": [float(v) for v in cand.fixture_point],
+        "fixture_yaw_deg": math.degrees(cand.fixture_yaw),
+        "alternatives": len(pr.alternatives),
+        "is_best": cand is pr.best,
+    }
+
+
+def _attempt(cell, motion, robots, cand, comps, opt, progress):
+    """Collision world, start and load-path clearance, load timing and planning for one
+    placement candidate: a dict of the pieces, or the reason (str) it cannot be used."""
+    from .collision import CollisionWorld
+    from .errors import PlanningError
+    from .planning import plan_joint_path
+    from .timing import TimingLimits, time_motion
+
+    robot = robots[cand.robot]
+    lim = TimingLimits.for_robot(robot, velocity_scale=opt.velocity_scale, period=opt.period)
+    f = cell.field
+    fx, fy = cand.fixture_point
+    lx, ly = motion.fixture.footprint
+    h = motion.fixture.height
+    fixture = ((float(fx), float(fy), f.surface_z + h / 2), (float(lx), float(ly), float(h)), float(cand.fixture_yaw))
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
+    p_top = [float(v) for v in cand.T_cell_start[:3, 3]]
+    p_bot = [float(fx), float(fy), f.surface_z + h]
+    specimen = (p_bot, p_top, diam / 2)
+    allowed = f"{cand.robot}/{robot.tool_link}"
+    world = CollisionWorld.from_cell(
+        cell, robots, fixtures=[fixture], specimens=[(np.array(p_bot), np.array(p_top), diam / 2)],
+        margin=opt.margin, allowed=[(allowed, "specimen_0")],
+    )
+    collision = {
+        "margin_m": opt.margin,
+        "fixture": {"center": list(fixture[0]), "size": list(fixture[1]), "yaw_deg": math.degrees(fixture[2])},
+        "specimen": {"p0": p_bot, "p1": p_top, "diameter_m": diam},
+        "allowed": [f"{allowed} - specimen_0"],
+    }
+    rep = world.check(cand.robot, cand.q_start)
+    if not rep.ok:
+        return f"the start configuration is closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in rep.pairs)}"
+    _say(progress, "[3/7] load path: timing at the test velocity, IK on the branch ...")
+    try:
+        load = time_motion(robot, cand.T_base_start, cand.q_start, cand.branch, comps, lim)
+    except InfeasibleError as e:
+        return f"load path: {e}"
+    q_end = load.q[-1]
+    lc = _clearance(world, cand.robot, densify(load.q[:: max(1, load.q.shape[0] // 200)].tolist() + [q_end.tolist()]))
+    if lc["violations"]:
+        k, pairs = lc["violations"][0]
+        return f"the load path comes closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in pairs)}"
+    _say(progress, f"[4/7] planning approach and retreat ({opt.planner}, seed {opt.seed}) ...")
+    home = np.asarray(robot.home, dtype=float)
+    plans = {}
+    try:
+        plans["approach"] = plan_joint_path(world, cand.robot, home, cand.q_start, seed=opt.seed, time_limit=opt.time_limit, planner=opt.planner)
+        plans["retreat"] = plan_joint_path(world, cand.robot, q_end, home, seed=opt.seed + 1, time_limit=opt.time_limit, planner=opt.planner)
+    except PlanningError as e:
+        return f"planning: {e}"
+    for k, pl in plans.items():
+        _say(progress, f"      {k}: {pl.path.shape[0]} waypoints, {pl.length_rad:.3f} rad, planned in {pl.planning_s:.3f} s")
+    return {"robot": robot, "world": world, "load": load, "plans": plans, "lim": lim, "fixture": fixture,
+            "specimen": specimen, "collision": collision, "load_clearance": lc}
 
 
 def _fmt(v, nd=3, unit=""):
@@ -432,6 +471,10 @@ def _write_report(out: Path, res: DryRunResult, opt: DryRunOptions) -> None:
         L += ["No feasible placement.", ""]
         for s in p.get("suggestions", []):
             L.append(f"- suggestion ({s['strategy']}): {s['change']}, min margin {_fmt(s['min_margin'])}, feasible {s['feasible']}")
+        L.append("")
+    if n.get("rejected"):
+        L += ["Placements tried before this one (feasible for the loads, but not for the dry run):", ""]
+        L += [f"- {r['candidate']}: {r['robot']} {r['branch']} at ({', '.join(f'{v:.3f}' for v in r['start_xyz_base'])}) m: {r['reason']}" for r in n["rejected"]]
         L.append("")
     if "heatmap" in n:
         hm = n["heatmap"]

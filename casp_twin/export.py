@@ -110,14 +110,35 @@ def write_trajectory_json(path, robot, traj, meta: dict | None = None) -> Path:
 # --------------------------------------------------------------------------- KRL
 @dataclass(frozen=True)
 class KrlLoad:
-    """The load path for KRL: start and end TCP poses (4, 4) in the base frame [m], the test
-    velocity [m/s] (or [rad/s] when ``angular``)."""
+    """The load path for KRL: TCP poses (4, 4) in the base frame [m] from the start through
+    any intermediate poses to the end, passed with ``LIN`` moves (one per pair; a rotation
+    needs intermediate poses when it exceeds 180 deg, KRL interpolates the shorter way), at
+    the test velocity ``velocity`` [m/s] (``$VEL.CP``) and/or ``angular_velocity`` [rad/s]
+    (``$VEL.ORI1``, ``$VEL.ORI2``)."""
 
-    T_start: np.ndarray
-    T_end: np.ndarray
-    velocity: float
-    angular: bool = False
+    poses: tuple
+    velocity: float | None = None
+    angular_velocity: float | None = None
     acceleration: float = 0.5  # [m/s^2], $ACC.CP
+
+    @classmethod
+    def line(cls, T_start, T_end, velocity: float, acceleration: float = 0.5) -> KrlLoad:
+        return cls((np.asarray(T_start, float), np.asarray(T_end, float)), velocity=velocity, acceleration=acceleration)
+
+    def check(self) -> None:
+        P = [np.asarray(T, dtype=float) for T in self.poses]
+        if len(P) < 2 or any(T.shape != (4, 4) or not np.isfinite(T).all() for T in P):
+            raise InputError(f"load path needs at least 2 finite (4, 4) poses, got {len(P)}")
+        if self.velocity is None and self.angular_velocity is None:
+            raise InputError("load velocity must be > 0, got neither a velocity nor an angular velocity")
+        for what, v in (("load velocity", self.velocity), ("load angular velocity", self.angular_velocity)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise InputError(f"{what} must be > 0, got {v}")
+        for k in range(len(P) - 1):
+            c = (np.trace(P[k + 1][:3, :3] @ P[k][:3, :3].T) - 1) / 2
+            ang = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+            if ang >= 179.0:
+                raise InputError(f"load path poses {k} and {k + 1} are {ang:.1f} deg apart; a LIN needs < 179 deg (add intermediate poses)")
 
 
 def _num(v: float, nd: int = 4) -> str:
@@ -177,8 +198,7 @@ def write_krl(
     for what, P in (("approach", A), ("retreat", R)):
         if P.ndim != 2 or P.shape[1] != 6 or P.shape[0] < 1:
             raise InputError(f"{what} waypoints must have shape (K, 6), got {list(P.shape)}")
-    if not (math.isfinite(load.velocity) and load.velocity > 0):
-        raise InputError(f"load velocity must be > 0, got {load.velocity}")
+    load.check()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tool = flange_to_tcp(robot)
@@ -212,27 +232,24 @@ def write_krl(
     ]
     for k in range(A.shape[0]):
         src.append(f"  PTP XAP{k + 1}")
-    ang = load.angular
-    if ang:
-        vdeg = math.degrees(load.velocity)
+    P = [np.asarray(T, dtype=float) for T in load.poses]
+    names = [f"XLOAD_{k}" for k in range(1, len(P) - 1)] + ["XLOAD_END"]
+    dist = sum(float(np.linalg.norm(b[:3, 3] - a[:3, 3])) for a, b in zip(P[:-1], P[1:], strict=True))
+    src += ["", f"  ; load path from XLOAD_START (= the last approach point): {len(names)} LIN, {1000 * dist:.3f} mm"]
+    if load.velocity is not None:
         src += [
-            "",
-            f"  ; load path: rotation about the load direction at {_num(vdeg, 6)} deg/s",
+            f"  ; test velocity {load.velocity * 60000:.4g} mm/min = {load.velocity:.10g} m/s",
+            f"  $VEL.CP = {_num(load.velocity, 10)}",
+        ]
+    if load.angular_velocity is not None:
+        vdeg = math.degrees(load.angular_velocity)
+        src += [
+            f"  ; test angular velocity {vdeg * 60:.4g} deg/min = {vdeg:.8g} deg/s",
             f"  $VEL.ORI1 = {_num(vdeg, 8)}",
             f"  $VEL.ORI2 = {_num(vdeg, 8)}",
-            f"  $ACC.CP = {_num(load.acceleration, 4)}",
-            "  LIN XLOAD_END",
         ]
-    else:
-        dist = float(np.linalg.norm(load.T_end[:3, 3] - load.T_start[:3, 3]))
-        src += [
-            "",
-            f"  ; load path: LIN {1000 * dist:.3f} mm at the test velocity "
-            f"{load.velocity * 60000:.4g} mm/min = {load.velocity:.10g} m/s",
-            f"  $VEL.CP = {_num(load.velocity, 10)}",
-            f"  $ACC.CP = {_num(load.acceleration, 4)}",
-            "  LIN XLOAD_END",
-        ]
+    src.append(f"  $ACC.CP = {_num(load.acceleration, 4)}")
+    src += [f"  LIN {n}" for n in names]
     src += ["", f"  ; retreat: {R.shape[0]} joint waypoints (planned collision-free; exact stops)"]
     for k in range(R.shape[0]):
         src.append(f"  PTP XRT{k + 1}")
@@ -247,8 +264,9 @@ def write_krl(
     ]
     for k, q in enumerate(A):
         dat.append(f"  DECL E6AXIS XAP{k + 1}={_e6axis(q)}")
-    dat.append(f"  DECL FRAME XLOAD_START={_frame(load.T_start)}")
-    dat.append(f"  DECL FRAME XLOAD_END={_frame(load.T_end)}")
+    dat.append(f"  DECL FRAME XLOAD_START={_frame(P[0])}")
+    for n, T in zip(names, P[1:], strict=True):
+        dat.append(f"  DECL FRAME {n}={_frame(T)}")
     for k, q in enumerate(R):
         dat.append(f"  DECL E6AXIS XRT{k + 1}={_e6axis(q)}")
     dat += ["ENDDAT", ""]

@@ -104,7 +104,7 @@ def test_krl_structure_and_start_axes(setup, tmp_path):
     robot, lim, T, q0, home, mid, a, ld, r, tr = setup
     T_end = robot.fk(ld.q[-1])[0]
     src, dat = write_krl(
-        tmp_path, "casp_dryrun", robot, np.array([home, mid, q0]), KrlLoad(T, T_end, V_TEST),
+        tmp_path, "casp_dryrun", robot, np.array([home, mid, q0]), KrlLoad.line(T, T_end, V_TEST),
         np.array([ld.q[-1], home]), header=["placement: robot_1"],
     )
     assert src.name == "casp_dryrun.src" and dat.name == "casp_dryrun.dat"
@@ -145,17 +145,33 @@ def test_krl_structure_and_start_axes(setup, tmp_path):
 
 def test_krl_rotary_and_errors(setup, tmp_path):
     robot, lim, T, q0, home, *_ = setup
-    src, _ = write_krl(tmp_path, "rot", robot, q0[None], KrlLoad(T, T, math.radians(1.0), angular=True), q0[None])
+    from casp_twin.poses import abc_to_matrix as R_abc
+
+    poses = []
+    for a in (0.0, 120.0, 240.0):  # 240 deg about base z: needs intermediate poses
+        Ta = T.copy()
+        Ta[:3, :3] = R_abc([a, 0, 0]) @ T[:3, :3]
+        poses.append(Ta)
+    src, dat = write_krl(tmp_path, "rot", robot, q0[None], KrlLoad(tuple(poses), angular_velocity=math.radians(1.0)), q0[None])
     text = src.read_text()
-    assert "$VEL.ORI1 = 1.00000000" in text and "$VEL.CP" not in text
+    assert "$VEL.ORI1 = 1.00000000" in text and "$VEL.ORI2 = 1.00000000" in text and "$VEL.CP" not in text
+    assert [ln.strip() for ln in text.splitlines() if ln.strip().startswith("LIN")] == ["LIN XLOAD_1", "LIN XLOAD_END"]
+    decl = parse_krl_dat(dat)
+    np.testing.assert_allclose(abc_to_matrix([decl["XLOAD_1"][k] for k in "ABC"]), poses[1][:3, :3], atol=1e-6)
+    half = T.copy()
+    half[:3, :3] = R_abc([180.0, 0, 0]) @ T[:3, :3]  # half a turn: KRL could go either way
+    with pytest.raises(InputError, match="a LIN needs < 179 deg"):
+        write_krl(tmp_path, "rot", robot, q0[None], KrlLoad((poses[0], half), angular_velocity=0.1), q0[None])
+    both, _ = write_krl(tmp_path, "both", robot, q0[None], KrlLoad((poses[0], poses[1]), velocity=0.001, angular_velocity=0.01), q0[None])
+    assert "$VEL.CP = 0.0010000000" in both.read_text() and "$VEL.ORI1" in both.read_text()
     with pytest.raises(InputError, match="KRL program name must start"):
-        write_krl(tmp_path, "1bad", robot, q0[None], KrlLoad(T, T, 0.1), q0[None])
+        write_krl(tmp_path, "1bad", robot, q0[None], KrlLoad.line(T, T, 0.1), q0[None])
     with pytest.raises(InputError, match="at most 24"):
-        write_krl(tmp_path, "a" * 25, robot, q0[None], KrlLoad(T, T, 0.1), q0[None])
+        write_krl(tmp_path, "a" * 25, robot, q0[None], KrlLoad.line(T, T, 0.1), q0[None])
     with pytest.raises(InputError, match="load velocity must be > 0"):
-        write_krl(tmp_path, "x", robot, q0[None], KrlLoad(T, T, 0.0), q0[None])
+        write_krl(tmp_path, "x", robot, q0[None], KrlLoad.line(T, T, 0.0), q0[None])
     with pytest.raises(InputError, match=r"approach waypoints must have shape \(K, 6\)"):
-        write_krl(tmp_path, "x", robot, np.zeros((2, 5)), KrlLoad(T, T, 0.1), q0[None])
+        write_krl(tmp_path, "x", robot, np.zeros((2, 5)), KrlLoad.line(T, T, 0.1), q0[None])
     with pytest.raises(InputError, match="header must be"):
         (tmp_path / "bad.csv").write_text("t,q1\n0,0\n")
         read_trajectory_csv(tmp_path / "bad.csv")
