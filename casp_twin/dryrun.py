@@ -227,7 +227,7 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     res.placement = pr
     (out / "placement.json").write_text(json.dumps(pr.to_json(), indent=1))
     res.files["placement.json"] = out / "placement.json"
-    nums["placement_s"] = time.perf_counter() - t0
+    stages = nums["stages_s"] = {"placement": time.perf_counter() - t0}
     if not pr.feasible or pr.best is None:
         res.reason = f"no feasible placement: {pr.message or 'no start pose passes the feasibility check'}"
         nums["placement"] = {"feasible": False, "suggestions": [s.to_json() for s in pr.suggestions[:5]]}
@@ -274,11 +274,15 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
             "checks": int(pl.checks),
         }
 
+    stages["collision_load_planning"] = time.perf_counter() - t0 - stages["placement"]
+    t1 = time.perf_counter()
     _say(progress, "[5/7] heatmap of the start slice ...")
     nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
     res.files["heatmap.png"] = out / "heatmap.png"
 
     # timing and its checks
+    stages["heatmap"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     _say(progress, "[6/7] timing, limit checks and clearances ...")
     app = time_joint_path(plans["approach"].path, lim, "approach")
     ret = time_joint_path(plans["retreat"].path, lim, "retreat")
@@ -311,6 +315,8 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     nums["total_s"] = traj.duration()
 
     # exports
+    stages["timing_checks_clearance"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     _say(progress, "[7/7] exports: trajectory CSV/JSON, KRL, preview.html, report.md ...")
     tcp_line = [cell.base_to_cell(cand.robot, p).tolist() for p in robot.fk(load.q[:: max(1, load.q.shape[0] // 100)], check=False)[:, :3, 3]]
     scene = _scene(cell, cand, motion, robots, fixture, specimen, tcp_line)
@@ -331,10 +337,13 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     res.files[dat.name] = dat
     from .preview import dryrun_scene, preview_timeline, recording_visualizer, write_static_html
 
+    stages["exports"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     vis = recording_visualizer()
     tp = preview_timeline(traj, opt.load_preview_s)
     dryrun_scene(vis, cell, robots, scene, t=tp, q=traj.q)
     res.files["preview.html"] = write_static_html(out / "preview.html", vis, title=f"casp-twin dry run: {motion.name}")
+    stages["preview"] = time.perf_counter() - t1
     nums["run_s"] = time.perf_counter() - t_all
     if problems:
         res.reason = "; ".join(problems)

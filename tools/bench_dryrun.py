@@ -1,0 +1,142 @@
+"""Benchmark: the case-study dry run end to end (casp dryrun), and the timing kernel on its own.
+
+Runs ``casp_twin.dryrun.run_dryrun`` on the paper's tensile test (scenes/dual_cell.yaml,
+scenes/motions/tensile_25kN.yaml) ``--repeat`` times with the same seed into a temporary
+directory and reports the median and p95 wall time per stage and in total against the CI
+target (the case-study dry run completes in at most 60 s on 2 cores); then times the load-path
+timing alone (100,000 samples of 12 ms: 20 min of motion at 5 mm/min, IK on the branch, FK
+speed check) and the trajectory CSV export.
+
+    python tools/bench_dryrun.py [--repeat 3] [--seed 0] [--json]
+
+``--json`` prints one object: ``median_s``, ``p95_s``, ``target_s``, ``ratio`` (target /
+median, >= 1 meets it), ``stages_median_s``, ``load_timing_s``, ``load_samples``,
+``realtime_factor`` (motion seconds timed per wall second), ``csv_mb_per_s``, versions, CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from casp_twin.dryrun import DryRunOptions, run_dryrun  # noqa: E402
+
+TARGET_S = 60.0
+CELL = ROOT / "scenes" / "dual_cell.yaml"
+MOTION = ROOT / "scenes" / "motions" / "tensile_25kN.yaml"
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("numpy", "ruckig", "meshcat", "python-fcl", "ompl"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    if a.repeat < 1:
+        ap.error("--repeat must be >= 1")
+
+    totals, stages, ok = [], [], True
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(a.repeat):
+            t0 = time.perf_counter()
+            res = run_dryrun(CELL, MOTION, Path(tmp) / f"run{k}", DryRunOptions(seed=a.seed), progress=None)
+            totals.append(time.perf_counter() - t0)
+            stages.append(res.numbers.get("stages_s", {}))
+            ok &= res.ok
+        csv = Path(tmp) / "run0" / "trajectory.csv"
+        csv_mb = csv.stat().st_size / 1e6 if csv.exists() else 0.0
+
+        # the timing kernel alone, on the chosen placement of the last run
+        from casp_twin.export import write_trajectory_csv
+        from casp_twin.timing import (
+            DryRunTrajectory,
+            TimingLimits,
+            check_limits,
+            components_from_motion,
+            time_motion,
+        )
+
+        cand = res.placement.best if res.placement is not None else None
+        robot = None
+        t_load = n_load = t_csv = None
+        if cand is not None and res.trajectory is not None:
+            from casp_twin.cell import load_cell
+            from casp_twin.motion import load_motion
+            from casp_twin.robot import robot_for_placement
+
+            robot = robot_for_placement(load_cell(CELL).robot(cand.robot))
+            lim = TimingLimits.for_robot(robot)
+            comps = components_from_motion(load_motion(MOTION))
+            t0 = time.perf_counter()
+            ph = time_motion(robot, cand.T_base_start, cand.q_start, cand.branch, comps, lim)
+            rep = check_limits(robot, ph, lim)
+            t_load = time.perf_counter() - t0
+            n_load = int(ph.q.shape[0])
+            ok &= rep.ok
+            t0 = time.perf_counter()
+            write_trajectory_csv(Path(tmp) / "load.csv", robot, DryRunTrajectory.concat([ph]))
+            t_csv = time.perf_counter() - t0
+            csv_load_mb = (Path(tmp) / "load.csv").stat().st_size / 1e6
+
+    med = float(np.median(totals))
+    p95 = float(np.percentile(totals, 95))
+    keys = sorted({k for s in stages for k in s})
+    st_med = {k: float(np.median([s.get(k, 0.0) for s in stages])) for k in keys}
+    out = {
+        "runs": a.repeat,
+        "seed": a.seed,
+        "all_ok": bool(ok),
+        "median_s": med,
+        "p95_s": p95,
+        "target_s": TARGET_S,
+        "ratio": TARGET_S / med if med > 0 else None,
+        "stages_median_s": st_med,
+        "load_timing_s": t_load,
+        "load_samples": n_load,
+        "realtime_factor": (n_load - 1) * 0.012 / t_load if t_load else None,
+        "csv_mb_per_s": csv_load_mb / t_csv if t_csv else None,
+        "trajectory_csv_mb": csv_mb,
+        "cpu": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "versions": _versions(),
+    }
+    if a.json:
+        print(json.dumps(out))
+        return 0 if ok else 1
+    print(f"casp dryrun, case study, {a.repeat} runs, seed {a.seed}: all ok = {ok}")
+    print(f"  total  median {med:.2f} s   p95 {p95:.2f} s   target <= {TARGET_S:.0f} s   ratio target/median {out['ratio']:.1f}x")
+    for k, v in st_med.items():
+        print(f"  {k:26s} {v:7.2f} s")
+    if t_load:
+        print(f"  load-path timing alone: {n_load} samples in {t_load:.2f} s "
+              f"({out['realtime_factor']:.0f}x faster than the motion itself)")
+        print(f"  CSV export: {out['csv_mb_per_s']:.1f} MB/s (trajectory.csv {csv_mb:.1f} MB)")
+    print(f"  {out['cpus']} CPUs, {out['versions']}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
