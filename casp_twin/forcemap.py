@@ -512,6 +512,7 @@ def _connect_rw(path: Path) -> sqlite3.Connection:
     con = sqlite3.connect(str(path), timeout=60.0, isolation_level=None)
     con.execute("PRAGMA journal_mode=WAL")
     con.execute("PRAGMA synchronous=NORMAL")
+    con.execute("PRAGMA cache_size=-65536")  # 64 MB: the index inserts stay in memory
     return con
 
 
@@ -556,19 +557,26 @@ def _compute_unit(unit):
     return uid, o, iz, pose_ids, rows, P, ok.sum(axis=1), pose_ids[pi], bi, q, cap, lim, cond, sing, gok, tau
 
 
-def _write_unit(con: sqlite3.Connection, out) -> int:
+def _unit_rows(out):
+    """A computed unit as the rows to insert (built in the worker: the writer only inserts)."""
     uid, o, iz, pose_ids, rows, P, nconf, cpid, bi, q, cap, lim, cond, sing, gok, tau = out
-    pose_rows = [
-        (int(pose_ids[i]), uid, o + 1, iz + 1, int(rows[i, 0]), int(rows[i, 1]),
-         float(P[i, 0]), float(P[i, 1]), float(P[i, 2]), int(nconf[i]))
-        for i in range(pose_ids.size)
-    ]
-    limv = np.where(lim >= 0, lim + 1, 0).tolist()
-    cfg = []
-    qv, capv, tauv, condv = q.tolist(), cap.tolist(), tau.tolist(), cond.tolist()
-    for i in range(cpid.size):
-        cfg.append((int(cpid[i]), int(bi[i]), *qv[i], condv[i], int(sing[i]), int(gok[i]), *capv[i],
-                    *[v if v > 0 else None for v in limv[i]], *tauv[i]))
+    n = pose_ids.size
+    pose_rows = list(zip(pose_ids.tolist(), [uid] * n, [o + 1] * n, [iz + 1] * n, rows[:, 0].tolist(),
+                         rows[:, 1].tolist(), P[:, 0].tolist(), P[:, 1].tolist(), P[:, 2].tolist(),
+                         nconf.tolist(), strict=True))
+    lims = [[v or None for v in col] for col in (lim + 1).T.tolist()]  # joint 1..6, NULL for none
+    cols = [cpid.tolist(), bi.tolist(), *q.T.tolist(), cond.tolist(), sing.astype(int).tolist(),
+            gok.astype(int).tolist(), *cap.T.tolist(), *lims, *tau.T.tolist()]
+    cfg = list(zip(*cols, strict=True)) if cpid.size else []
+    return uid, o, iz, pose_rows, cfg
+
+
+def _compute_rows(unit):
+    return _unit_rows(_compute_unit(unit))
+
+
+def _write_unit(con: sqlite3.Connection, unit_rows) -> int:
+    uid, o, iz, pose_rows, cfg = unit_rows
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     con.execute("BEGIN IMMEDIATE")
     try:
@@ -704,7 +712,7 @@ def build_map(spec, out, robot=None, workers: int | None = None, unit_size: int 
     try:
         if workers == 1 or len(todo) <= 1:
             for u in todo:
-                n = _write_unit(con, _compute_unit(u))
+                n = _write_unit(con, _compute_rows(u))
                 if bar is not None:
                     bar.update(n)
         else:
@@ -712,7 +720,7 @@ def build_map(spec, out, robot=None, workers: int | None = None, unit_size: int 
 
             ctx = mp.get_context("fork")
             with ctx.Pool(workers) as pool:
-                for outp in pool.imap_unordered(_compute_unit, todo):
+                for outp in pool.imap_unordered(_compute_rows, todo):
                     n = _write_unit(con, outp)
                     if bar is not None:
                         bar.update(n)
