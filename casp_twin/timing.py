@@ -148,8 +148,9 @@ class LimitReport:
 
     Attributes:
         position_ok: every sample inside [lower, upper].
-        velocity_ratio, acceleration_ratio: (6,) max |qd| / limit, max |qdd| / limit, from
-            finite differences of the sampled positions.
+        velocity_ratio, acceleration_ratio, jerk_ratio: (6,) max |qd|, |qdd|, |qddd| over
+            the limit, from finite differences of the sampled positions (each a window
+            average of the true derivative, so never above its true maximum).
         speed_error: largest relative speed error of any load path on its cruise samples, the
             measured rate along (or about) its axis against its test velocity (or None).
     """
@@ -159,6 +160,7 @@ class LimitReport:
     acceleration_ratio: np.ndarray
     speed_error: float | None
     messages: tuple[str, ...]
+    jerk_ratio: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     @property
     def ok(self) -> bool:
@@ -473,13 +475,17 @@ def check_limits(robot, phase: TimedPhase, limits: TimingLimits, rtol: float = 1
         msgs.append(f"{phase.phase}: {robot.joint_names[j]} = {math.degrees(q[k, j]):.3f} deg at t = {phase.t[k]:.3f} s is outside its range")
     vr = np.zeros(6)
     ar = np.zeros(6)
+    jr = np.zeros(6)
     if q.shape[0] >= 2:
         v = np.diff(q, axis=0) / dt  # mid-step velocities
         vr = np.abs(v).max(axis=0) / np.asarray(limits.velocity)
         if q.shape[0] >= 3:
             a = np.diff(q, 2, axis=0) / dt**2
             ar = np.abs(a).max(axis=0) / np.asarray(limits.acceleration)
-    for name, r in (("velocity", vr), ("acceleration", ar)):
+        if q.shape[0] >= 4:
+            jk = np.diff(q, 3, axis=0) / dt**3
+            jr = np.abs(jk).max(axis=0) / np.asarray(limits.jerk)
+    for name, r in (("velocity", vr), ("acceleration", ar), ("jerk", jr)):
         j = int(np.argmax(r))
         if r[j] > 1 + rtol:
             msgs.append(f"{phase.phase}: {robot.joint_names[j]} {name} reaches {r[j]:.4f} x its limit")
@@ -494,7 +500,7 @@ def check_limits(robot, phase: TimedPhase, limits: TimingLimits, rtol: float = 1
             err = e if err is None else max(err, e)
             if e > SPEED_TOLERANCE:
                 msgs.append(f"load path {i}: {what} differs from the test velocity by {100 * e:.3f} % (> 1 %)")
-    return LimitReport(not bad.any(), vr, ar, err, tuple(msgs))
+    return LimitReport(not bad.any(), vr, ar, err, tuple(msgs), jr)
 
 
 @dataclass

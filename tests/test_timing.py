@@ -79,6 +79,7 @@ def test_single_joint_duration_matches_hand_formula(robot, limits):
     assert rep.ok, rep.messages
     assert rep.velocity_ratio[0] > 0.99  # it does cruise at the datasheet speed
     assert rep.acceleration_ratio[0] > 0.95
+    assert 0.8 < rep.jerk_ratio[0] <= 1.0 + 1e-3  # jerk-limited, and the limit is used
 
 
 def test_multi_joint_path_stays_on_segments_and_respects_limits(robot, limits):
@@ -103,6 +104,7 @@ def test_multi_joint_path_stays_on_segments_and_respects_limits(robot, limits):
     rep = check_limits(robot, ph, limits)
     assert rep.ok, rep.messages
     assert rep.velocity_ratio.max() > 0.9  # the binding joint is near its limit
+    assert rep.jerk_ratio.max() <= 1.0 + 1e-3
     # the timing's own derivatives agree with the limits too
     assert np.all(np.abs(ph.qd) <= np.asarray(limits.velocity) * (1 + 1e-9))
     assert np.all(np.abs(ph.qdd) <= np.asarray(limits.acceleration) * (1 + 1e-9))
