@@ -178,7 +178,10 @@ _WORK = {}
 def _worker(args):
     s, e = args
     w = _WORK
-    return s, _slice_points(w["robot"], w["P"][s:e], w["R"], w["k"], w["allowed"], w["chunk"])
+    v, b, li, qb = _slice_points(w["robot"], w["P"][s:e], w["R"], w["k"], w["allowed"], w["chunk"])
+    # write straight into the shared output (an anonymous shared mapping made before the fork)
+    w["val"][s:e], w["br"][s:e], w["lim"][s:e], w["q"][s:e] = v, b, li, qb
+    return s
 
 
 def default_workers() -> int:
@@ -240,25 +243,29 @@ def compute_slice(
     if workers == 1 or N < 4 * chunk:
         val, br, lim, qbest = _slice_points(robot, P, R, k, allowed, chunk)
     else:
+        import mmap
         import multiprocessing as mp
 
         _ = robot.opw  # derive (and verify) the IK geometry once, before forking
-        val = np.zeros(N)
-        br = np.full(N, -1)
-        lim = np.full(N, -1)
-        qbest = np.full((N, 6), np.nan)
-        _WORK.update(robot=robot, P=P, R=R, k=k, allowed=allowed, chunk=chunk)
-        # interleave the rows so both workers see as many reachable points
+        buf = mmap.mmap(-1, N * 8 * 9)  # MAP_SHARED | MAP_ANONYMOUS: shared with the forked workers
+        sv = np.frombuffer(buf, dtype=np.float64, count=N, offset=0)
+        sb = np.frombuffer(buf, dtype=np.int64, count=N, offset=8 * N)
+        sl_ = np.frombuffer(buf, dtype=np.int64, count=N, offset=16 * N)
+        sq = np.frombuffer(buf, dtype=np.float64, count=6 * N, offset=24 * N).reshape(N, 6)
+        _WORK.update(robot=robot, P=P, R=R, k=k, allowed=allowed, chunk=chunk, val=sv, br=sb, lim=sl_, q=sq)
+        # several parts per worker: the reachable points are not spread evenly over the rows
         per = -(-N // (workers * 4))
         parts = [(s, min(s + per, N)) for s in range(0, N, per)]
         try:
             ctx = mp.get_context("fork")
             with ctx.Pool(workers) as pool:
-                for s, (v, b, li, qb) in pool.imap_unordered(_worker, parts):
-                    e = s + v.size
-                    val[s:e], br[s:e], lim[s:e], qbest[s:e] = v, b, li, qb
+                for _ in pool.imap_unordered(_worker, parts):
+                    pass
+            val, br, lim, qbest = sv.copy(), sb.copy(), sl_.copy(), sq.copy()
         finally:
             _WORK.clear()
+            del sv, sb, sl_, sq  # release the views before closing the mapping
+            buf.close()
     shape = X.shape
     return Slice(
         float(z), tuple(float(a) for a in abc_deg), component, xs, ys,
