@@ -99,8 +99,11 @@ def densify(path, max_step: float = math.radians(1.0)) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _clearance(world, name: str, Q) -> dict:
-    """Smallest distance along configurations ``Q`` and where; collisions listed."""
+def _clearance(world, name: str, Q, objects: dict | None = None, n_objects: int = 60) -> dict:
+    """Smallest distance along configurations ``Q`` and where; collisions listed.
+
+    ``objects``: name -> links to leave out (e.g. the jaw holding the specimen); the smallest
+    distance to each is measured on ``n_objects`` configurations spread over ``Q``."""
     best, pair, k_best = math.inf, None, -1
     bad = []
     for k, q in enumerate(Q):
@@ -109,7 +112,17 @@ def _clearance(world, name: str, Q) -> dict:
             best, pair, k_best = rep.min_distance, rep.closest, k
         if not rep.ok and len(bad) < 5:
             bad.append((k, rep.pairs[:3]))
-    return {"min_distance_m": best if math.isfinite(best) else None, "closest": list(pair) if pair else None, "at": k_best, "violations": bad, "checks": len(Q)}
+    per = {}
+    if objects:
+        idx = np.unique(np.round(np.linspace(0, len(Q) - 1, min(n_objects, len(Q)))).astype(int))
+        for obj, skip in objects.items():
+            m = math.inf
+            for k in idx:
+                d = world.link_distances(name, obj, Q[k])
+                m = min([m] + [v for lk, v in d.items() if lk not in skip])
+            per[obj] = m if math.isfinite(m) else None
+    return {"min_distance_m": best if math.isfinite(best) else None, "closest": list(pair) if pair else None, "at": k_best,
+            "violations": bad, "checks": len(Q), "per_object_m": per}
 
 
 def _component(required) -> str:
@@ -305,8 +318,10 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
         if rep.speed_error is not None:
             nums[ph.phase]["speed_error"] = rep.speed_error
         problems += list(rep.messages)
+    objects = {n: () for n in robots if n != cand.robot}
+    objects.update({"field": (), "fixture_0": (), "specimen_0": (f"{cand.robot}/{robot.tool_link}",)})
     for k in ("approach", "retreat"):
-        nums[k]["clearance"] = _clearance(world, cand.robot, densify(plans[k].path))
+        nums[k]["clearance"] = _clearance(world, cand.robot, densify(plans[k].path), objects)
     for k, c in (("approach", nums["approach"]["clearance"]), ("load", nums["load_clearance"]), ("retreat", nums["retreat"]["clearance"])):
         if c["violations"]:
             kk, pairs = c["violations"][0]
@@ -511,6 +526,12 @@ def _write_report(out: Path, res: DryRunResult, opt: DryRunOptions) -> None:
             )
         L.append(f"| total | {n.get('total_s', 0.0):.2f} | | | | | | | |")
         L.append("")
+        per = {k: (n.get(k, {}).get("clearance", {}) or {}).get("per_object_m") or {} for k in ("approach", "retreat")}
+        names = sorted({o for v in per.values() for o in v})
+        if names:
+            L += ["Clearance of the moving robot to each object [m] (approach / retreat; the jaw holding the specimen left out):", ""]
+            L += [f"- {o}: {_fmt(per['approach'].get(o))} / {_fmt(per['retreat'].get(o))}" for o in names]
+            L.append("")
         if "speed_error" in n.get("load", {}):
             L += [f"TCP speed on the load path: within {100 * n['load']['speed_error']:.4f} % of the test velocity while cruising (bound 1 %).", ""]
         for k in ("approach", "retreat"):
