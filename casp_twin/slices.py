@@ -94,10 +94,27 @@ def reach_prefilter(robot, T: np.ndarray, slack: float = 1e-3) -> np.ndarray:
 def _component_capacity(robot, q: np.ndarray, k: int):
     """Capacity of component ``k`` alone, unmasked by the condition number.
 
-    Returns (cap (N,), limiting (N,), J (N, 6, 6)). Same operations as
-    :func:`casp_twin.statics.axis_capacity` restricted to one row of J.
+    Returns (cap (N,), limiting (N,), z (N, 6, 3), d (N, 6, 3)); z, d give the Jacobian
+    (:func:`_jacobian`) of the configurations whose condition number is needed. Same
+    floating-point operations as :func:`casp_twin.kinematics.fk_jacobian_gravity` and
+    :func:`casp_twin.statics.axis_capacity`, restricted to one row of J.
     """
-    _, J, g = _kin.fk_jacobian_gravity(robot.kin, q, np.asarray(robot.gravity), need_fk=False)
+    kp = robot.kin
+    z, p, R = _kin.joint_frames(kp, q)
+    p_tcp = p[:, 5] + R[:, 5] @ kp.p_tcp
+    d = p_tcp[:, None, :] - p
+    k6 = k % 6
+    if k6 < 3:  # one component of np.cross(z, d): the same products and difference
+        a, b = ((1, 2), (2, 0), (0, 1))[k6]
+        row = z[..., a] * d[..., b] - z[..., b] * d[..., a]
+    else:
+        row = z[..., k6 - 3]
+    g_vec = np.asarray(robot.gravity)
+    mc = np.einsum("njab,jb->nja", R, kp.mcom) + kp.mass[None, :, None] * p
+    C = np.cumsum(mc[:, ::-1], axis=1)[:, ::-1]
+    M = np.cumsum(kp.mass[::-1])[::-1]
+    lever = C - M[None, :, None] * p
+    g = -np.einsum("njk,k->nj", np.cross(z, lever), g_vec)
     if robot.counterbalance is not None:
         g = g + robot.counterbalance.torque_offset(q)
     up = robot.tau_max - g
@@ -106,7 +123,7 @@ def _component_capacity(robot, q: np.ndarray, k: int):
     upc = np.maximum(up, 1e-300)
     loc = np.minimum(lo, -1e-300)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / J[:, k % 6, :]
+        inv = 1.0 / row
     A = upc * inv
     B = loc * inv
     r = np.maximum(A, B) if k < 6 else -np.minimum(A, B)
@@ -114,7 +131,15 @@ def _component_capacity(robot, q: np.ndarray, k: int):
     cap = np.take_along_axis(r, lim[:, None], axis=-1)[:, 0]
     cap = np.where(gravity_ok, cap, 0.0)
     lim = np.where(gravity_ok, lim, -1)
-    return cap, lim, J
+    return cap, lim, z, d
+
+
+def _jacobian(z: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) geometric Jacobian from joint axes z and TCP offsets d (as fk_jacobian_gravity)."""
+    J = np.empty((z.shape[0], 6, 6))
+    J[:, :3, :] = np.cross(z, d).transpose(0, 2, 1)
+    J[:, 3:, :] = z.transpose(0, 2, 1)
+    return J
 
 
 def _slice_points(robot, P: np.ndarray, R: np.ndarray, k: int, allowed: np.ndarray, chunk: int):
@@ -136,7 +161,7 @@ def _slice_points(robot, P: np.ndarray, R: np.ndarray, k: int, allowed: np.ndarr
         ok &= allowed[None, :]
         if not ok.any():
             continue
-        cap, lj, J = _component_capacity(robot, qs[ok], k)
+        cap, lj, zj, dj = _component_capacity(robot, qs[ok], k)
         m = idx.size
         v = np.full((m, 8), -1.0)
         v[ok] = cap
@@ -156,7 +181,8 @@ def _slice_points(robot, P: np.ndarray, R: np.ndarray, k: int, allowed: np.ndarr
             t, b = t[t_chk], b[t_chk]
             if t.size == 0:
                 break
-            cond = _kin.condition_number(J[pos[t, b]], robot.char_length)
+            sel = pos[t, b]
+            cond = _kin.condition_number(_jacobian(zj[sel], dj[sel]), robot.char_length)
             checked[t, b] = True
             sing = ~(cond <= robot.cond_max)
             v[t[sing], b[sing]] = 0.0
