@@ -202,7 +202,7 @@ def write_krl(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tool = flange_to_tcp(robot)
-    pct = _num(100.0 * velocity_scale, 1)
+    pct = max(1, int(round(100.0 * velocity_scale)))  # $VEL_AXIS[i] is an INT percentage
     info = [
         "=====================================================================",
         "CASP DRY-RUN EXPORT - FOR REVIEW ONLY, NOT RELEASED FOR PRODUCTION",

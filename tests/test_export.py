@@ -119,6 +119,7 @@ def test_krl_structure_and_start_axes(setup, tmp_path):
     assert "DRY-RUN EXPORT" in text and "FOR REVIEW" in text
     moves = [ln for ln in code if re.match(r"^(PTP|LIN)\b", ln)]
     assert moves == ["PTP XAP1", "PTP XAP2", "PTP XAP3", "LIN XLOAD_END", "PTP XRT1", "PTP XRT2"]
+    assert [ln for ln in code if ln.startswith("$VEL_AXIS")] == [f"$VEL_AXIS[{i}] = 100" for i in range(1, 7)]  # INT [%]
     # the velocity is set right before the LIN, in m/s
     i_lin = code.index("LIN XLOAD_END")
     vel = [ln for ln in code[:i_lin] if ln.startswith("$VEL.CP")]
