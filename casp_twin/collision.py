@@ -27,10 +27,11 @@ Allowed-collision list of each robot (built in :meth:`CollisionWorld.from_cell`,
 2. adjacent links: parent and child through one moving joint (the base and ``link_1``,
    ``link_1`` and ``link_2``, ...);
 3. link pairs closer than the margin at the robot's home configuration (the cell's
-   ``home_deg``): those envelopes overlap by design, a real arm's castings nest there. For the
-   generated KR 1000 titan at HOME (0, -90, 90, 0, 0, 0) deg this adds exactly
-   ``link_3``-``link_5`` (forearm fork arms around the A5 hub, 0 m apart: they overlap) and
-   ``link_4``-``link_6`` (the A5 hub ends 0.0 m from the flange disc); a test asserts the list.
+   ``home_deg``): such envelopes overlap by design (a real arm's castings nest there), and
+   home must be a valid start. Detected when the robot is added; the pairs found are in
+   :attr:`CollisionWorld.home_allowed`. For the generated KR 1000 titan at HOME
+   (0, -90, 90, 0, 0, 0) deg there are none: its closest non-adjacent pair at home is
+   ``link_4``-``link_6`` at 0.045 m (a test asserts both).
 
 Broadphase: one ``fcl.DynamicAABBTreeCollisionManager`` per robot and one for the static
 environment. Margin queries use the manager's distance traversal with the running bound held
@@ -105,6 +106,13 @@ class _RobotEntry:
     centers: np.ndarray = field(repr=False, default=None)  # (B, 3) current centres, cell frame
     body_pos: dict = field(default_factory=dict)  # body -> row in sphere_c
     self_pos: tuple = ((), ())  # rows in sphere_c of each self pair
+    fk: tuple = ()  # (O, OK, OK2) (6, 4, 4) each: joint origin and its products with the axis skews
+    c_local: np.ndarray = field(repr=False, default=None)  # (S, 3) shape sphere centres, shape frames
+    r_shape: np.ndarray = field(repr=False, default=None)  # (S,) shape sphere radii [m]
+    T_shapes: np.ndarray = field(repr=False, default=None)  # (S, 4, 4) current cell -> shape
+    C_shape: np.ndarray = field(repr=False, default=None)  # (S, 3) current sphere centres, cell
+    pushed: np.ndarray = field(repr=False, default=None)  # (S,) FCL object holds T_shapes[k]
+    stale: bool = False  # some FCL objects / managers lag behind T_shapes
 
 
 def _transform(T: np.ndarray) -> fcl.Transform:
@@ -172,29 +180,36 @@ def _vec(v, n: int, what: str) -> np.ndarray:
     return a
 
 
-def _body_frames(kp: _kin.KinParams, T_cell_base: np.ndarray, q: np.ndarray) -> np.ndarray:
+def _fk_arrays(kp: _kin.KinParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per joint j: ``O_j`` (4, 4) the joint origin, ``O_j K_j`` and ``O_j K_j^2`` with the axis
+    skew in 4x4 form, so that origin @ rotation(q) = O + sin(q) OK + (1 - cos(q)) OK2."""
+    Og = np.zeros((6, 4, 4))
+    Og[:, :3, :3] = kp.R0
+    Og[:, :3, 3] = kp.p0
+    Og[:, 3, 3] = 1.0
+    K4 = np.zeros((6, 4, 4))
+    K4[:, :3, :3] = kp.K
+    K24 = np.zeros((6, 4, 4))
+    K24[:, :3, :3] = kp.K2
+    return Og, Og @ K4, Og @ K24
+
+
+def _body_frames(fk: tuple, T_cell_base: np.ndarray, q: np.ndarray) -> np.ndarray:
     """(7, 4, 4) cell-frame poses of the base and the six joint (body) frames at one ``q (6,)``.
 
-    The same recursion as :func:`casp_twin.kinematics.joint_frames` for a single
-    configuration, without the batch overhead (the planner's hot path); the tests compare
-    the link poses with PyBullet's."""
+    The recursion of :func:`casp_twin.kinematics.joint_frames` for a single configuration
+    without its batch overhead (the planner's hot path); a test compares it with the kernel."""
+    Og, OK, OK2 = fk
+    A = Og + np.sin(q)[:, None, None] * OK + (1.0 - np.cos(q))[:, None, None] * OK2
     out = np.empty((7, 4, 4))
-    out[:, 3] = (0.0, 0.0, 0.0, 1.0)
-    R = T_cell_base[:3, :3]
-    t = T_cell_base[:3, 3]
-    out[0, :3, :3] = R
-    out[0, :3, 3] = t
-    c = np.cos(q)
-    s = np.sin(q)
+    out[0] = T = T_cell_base
     for j in range(6):
-        t = t + R @ kp.p0[j]
-        R = R @ (kp.R0[j] @ (_EYE3 + s[j] * kp.K[j] + (1.0 - c[j]) * kp.K2[j]))
-        out[j + 1, :3, :3] = R
-        out[j + 1, :3, 3] = t
+        out[j + 1] = T = T @ A[j]
     return out
 
 
 _EYE3 = np.eye(3)
+_REQ = fcl.DistanceRequest()
 
 
 class _Query:
@@ -253,11 +268,15 @@ class CollisionWorld:
         self._robots: dict[str, _RobotEntry] = {}
         self._env = fcl.DynamicAABBTreeCollisionManager()
         self._env_names: list[str] = []
-        # per environment object: (object, T_cell_shape, box half extents or None, centre, radius)
+        # per environment object: (object, T_cell_shape, box half extents or None, centre,
+        # radius, shape index)
         self._env_bounds: list = []
         self._allowed_links: set[frozenset[str]] = set()
         self._allow: np.ndarray = np.zeros((0, 0), dtype=bool)
+        #: link pairs put on the allowed list because they were closer than the margin at home
+        self.home_allowed: list[tuple[str, str]] = []
         self._dirty = True
+        self._fast: dict = {}
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -327,6 +346,7 @@ class CollisionWorld:
         return w
 
     def _register(self, shape: _Shape) -> int:
+        self._fast = {}
         i = len(self._shapes)
         self._shapes.append(shape)
         self._index[id(shape.geom)] = i
@@ -336,13 +356,15 @@ class CollisionWorld:
     def _add_env(self, name: str, kind: str, params, T_cell_shape: np.ndarray) -> None:
         g = _geometry(kind, params)
         obj = fcl.CollisionObject(g, _transform(T_cell_shape))
-        self._register(_Shape(obj, g, "", name, -2, T_cell_shape, kind, name))
+        gidx = self._register(_Shape(obj, g, "", name, -2, T_cell_shape, kind, name))
         self._env.registerObject(obj)
         self._env.setup()
         self._env_names.append(name)
         half = np.asarray(params, dtype=float) / 2 if kind == "box" else None
         c, r = _local_sphere(kind, params, g)
-        self._env_bounds.append((obj, T_cell_shape, half, T_cell_shape[:3, :3] @ c + T_cell_shape[:3, 3], r))
+        self._env_bounds.append(
+            (obj, T_cell_shape, half, T_cell_shape[:3, :3] @ c + T_cell_shape[:3, 3], r, gidx)
+        )
 
     def add_robot(self, name: str, robot, T_cell_base=None, home=None) -> None:
         """Add ``robot`` as ``name`` at ``T_cell_base (4, 4)``; its links' collision geometry
@@ -400,6 +422,10 @@ class CollisionWorld:
             link_body=link_body,
         )
         e.body_list = bodies
+        e.fk = _fk_arrays(robot.kin)
+        e.c_local = np.array([self._shapes[i].sphere[0] for i in idx], dtype=float)
+        e.r_shape = np.array([self._shapes[i].sphere[1] for i in idx], dtype=float)
+        e.pushed = np.zeros(len(idx), dtype=bool)
         sc, sr = [], []
         for b in bodies:
             cs, rs = [], []
@@ -435,7 +461,7 @@ class CollisionWorld:
         self._run_self(e, qd, _margin_cb)
         for i, j, _ in qd.hits:
             self._allowed_links.add(frozenset((self._shapes[i].link, self._shapes[j].link)))
-        self._home_allowed = getattr(self, "_home_allowed", []) + sorted(
+        self.home_allowed = self.home_allowed + sorted(
             {tuple(sorted((self._shapes[i].link, self._shapes[j].link))) for i, j, _ in qd.hits}
         )
         self._rebuild_allow()
@@ -466,6 +492,7 @@ class CollisionWorld:
         self._allow = A
         self._allow_list = A.tolist()  # Python lists: faster lookups in the callbacks
         self._dirty = False
+        self._fast = {}  # candidate pair arrays of the fast path, rebuilt on demand
 
     def _skip(self, i: int, j: int) -> bool:
         if self._dirty:
@@ -494,17 +521,37 @@ class CollisionWorld:
                 f"robot {name!r} is not in the collision world; robots: {', '.join(self._robots) or 'none'}"
             ) from None
 
-    def _place(self, e: _RobotEntry, q: np.ndarray) -> None:
-        bodies = _body_frames(e.robot.kin, e.T_cell_base, q)
+    def _place(self, e: _RobotEntry, q: np.ndarray, sync: bool = True) -> None:
+        """Move robot ``e`` to ``q``: numpy poses always; the FCL objects now (``sync``) or
+        lazily (:meth:`_push`, :meth:`_sync`)."""
+        bodies = _body_frames(e.fk, e.T_cell_base, q)
         T = bodies[e.body_of] @ e.T_bs  # (S, 4, 4) cell -> shape
-        for obj, Ti in zip(e.objs, T, strict=True):
-            obj.setRotation(Ti[:3, :3])
-            obj.setTranslation(Ti[:3, 3])
+        e.T_shapes = T
+        e.C_shape = np.einsum("sij,sj->si", T[:, :3, :3], e.c_local) + T[:, :3, 3]
         Tb = bodies[np.asarray(e.body_list) + 1]
         e.centers = np.einsum("bij,bj->bi", Tb[:, :3, :3], e.sphere_c) + Tb[:, :3, 3]
         e.q = q
+        e.pushed[:] = False
+        e.stale = True
+        if sync:
+            self._sync(e)
+
+    def _push(self, e: _RobotEntry, k: int) -> None:
+        Tk = e.T_shapes[k]
+        obj = e.objs[k]
+        obj.setRotation(Tk[:3, :3])
+        obj.setTranslation(Tk[:3, 3])
+        e.pushed[k] = True
+
+    def _sync(self, e: _RobotEntry) -> None:
+        """Bring every FCL object and manager of ``e`` to its current pose."""
+        if not e.stale:
+            return
+        for k in np.nonzero(~e.pushed)[0]:
+            self._push(e, int(k))
         for m in e.body_managers.values():
             m.update()
+        e.stale = False
 
     def set_q(self, name: str, q) -> np.ndarray:
         """Put robot ``name`` at ``q (6,)`` [rad] (checked against its joint limits)."""
@@ -523,6 +570,7 @@ class CollisionWorld:
         """Current cell-frame pose (4, 4) of every collision shape of robot ``name``
         (key ``link#k``: the k-th collision element of the link)."""
         e = self._entry(name)
+        self._sync(e)
         out = {}
         for i in e.shapes:
             s = self._shapes[i]
@@ -538,7 +586,7 @@ class CollisionWorld:
         (E, 3) (zero for non-boxes) and extra radii (E,) (bounding sphere of non-boxes)."""
         if getattr(self, "_env_cache", None) is None or len(self._env_cache[0]) != len(self._env_bounds):
             objs, Rs, ts, hs, rs = [], [], [], [], []
-            for obj, T, half, ec, er in self._env_bounds:
+            for obj, T, half, ec, er, _g in self._env_bounds:
                 objs.append(obj)
                 if half is not None:
                     Rs.append(T[:3, :3])
@@ -559,6 +607,8 @@ class CollisionWorld:
         A bounding-sphere test (one numpy pass) drops body pairs farther apart than the
         margin before FCL's broadphase sees them; min-distance queries visit every pair."""
         lim = qd.margin if cb is _margin_cb else math.inf
+        for o in self._robots.values():
+            self._sync(o)
         c, r = e.centers, e.sphere_r
         stop = qd.stop_first
         objs, Rs, ts, hs, rs = self._env_arrays()
@@ -591,16 +641,82 @@ class CollisionWorld:
         for x, y in e.self_pairs:
             bm[x].distance(bm[y], qd, cb)
 
+    def _fast_pairs(self, e: _RobotEntry):
+        """Candidate shape pairs of robot ``e`` for :meth:`is_valid`, allowed pairs removed:
+        self (non-adjacent bodies), environment boxes, environment spheres, other robots."""
+        if e.name in self._fast:
+            return self._fast[e.name]
+        if self._dirty:
+            self._rebuild_allow()
+        A = self._allow
+        gi = np.asarray(e.shapes)
+        S = len(gi)
+        body = np.array([self._shapes[i].body for i in gi])
+        si, sj = np.triu_indices(S, 1)
+        keep = (np.abs(body[si] - body[sj]) >= 2) & ~A[gi[si], gi[sj]]
+        self_ij = (si[keep], sj[keep])
+        boxes, spheres = [], []
+        for k, (obj, T, half, ec, er, g) in enumerate(self._env_bounds):
+            rows = np.nonzero(~A[gi, g])[0]
+            (boxes if half is not None else spheres).append((k, obj, T, half, ec, er, rows))
+        others = []
+        for o in self._robots.values():
+            if o is not e:
+                M = ~A[np.ix_(gi, np.asarray(o.shapes))]
+                others.append((o, M))
+        out = (self_ij, boxes, spheres, others)
+        self._fast[e.name] = out
+        return out
+
     def is_valid(self, name: str, q=None) -> bool:
         """True when robot ``name`` at ``q`` (default: where it is) keeps the margin to
-        everything; stops at the first violation (the fast path for planners). ``q`` is not
-        checked against the joint limits here."""
+        everything; the planners' fast path, ``q`` not checked against the joint limits.
+
+        Bounding spheres of every shape (one numpy pass over all candidate pairs) select the
+        pairs that may be closer than the margin; only those get FCL's exact distance, closest
+        first, stopping at the first violation. :meth:`check` answers the same question through
+        FCL's broadphase managers; a test compares the two on thousands of configurations."""
         e = self._entry(name)
         if q is not None:
-            self._place(e, np.asarray(q, dtype=float))
-        qd = _Query(self, self.margin, True)
-        self._run(e, qd, _margin_cb)
-        return not qd.hits
+            self._place(e, np.asarray(q, dtype=float), sync=False)
+        (pi, pj), boxes, spheres, others = self._fast_pairs(e)
+        m = self.margin
+        C, r = e.C_shape, e.r_shape
+        cand = []  # (gap, kind, a, b)
+        d = np.sqrt(((C[pi] - C[pj]) ** 2).sum(-1)) - r[pi] - r[pj]
+        for n in np.nonzero(d < m)[0]:
+            cand.append((d[n], 0, int(pi[n]), int(pj[n])))
+        for _k, obj, T, half, _ec, _er, rows in boxes:
+            loc = (C[rows] - T[:3, 3]) @ T[:3, :3]
+            g = np.sqrt((np.maximum(np.abs(loc) - half, 0.0) ** 2).sum(-1)) - r[rows]
+            for n in np.nonzero(g < m)[0]:
+                cand.append((g[n], 1, int(rows[n]), obj))
+        for _k, obj, _T, _half, ec, er, rows in spheres:
+            g = np.sqrt(((C[rows] - ec) ** 2).sum(-1)) - r[rows] - er
+            for n in np.nonzero(g < m)[0]:
+                cand.append((g[n], 1, int(rows[n]), obj))
+        for o, M in others:
+            self._sync(o)
+            D = np.sqrt(((C[:, None, :] - o.C_shape[None]) ** 2).sum(-1)) - r[:, None] - o.r_shape
+            for a, b in zip(*np.nonzero((D < m) & M), strict=True):
+                cand.append((D[a, b], 1, int(a), o.objs[b]))
+        if not cand:
+            return True
+        cand.sort(key=lambda c: c[0])
+        req = _REQ
+        pushed, objs = e.pushed, e.objs
+        for _, kind, a, b in cand:
+            if not pushed[a]:
+                self._push(e, a)
+            if kind == 0:
+                if not pushed[b]:
+                    self._push(e, b)
+                ob = objs[b]
+            else:
+                ob = b
+            if fcl.distance(objs[a], ob, req, fcl.DistanceResult()) < m:
+                return False
+        return True
 
     def check(self, name: str, q=None) -> CollisionReport:
         """Every pair of robot ``name`` (at ``q``, default: where it is) closer than the
@@ -646,6 +762,8 @@ class CollisionWorld:
             if not targets:
                 raise InputError(f"collision world: unknown name {other!r}")
         req = fcl.DistanceRequest()
+        for o in self._robots.values():
+            self._sync(o)
         out: dict[str, float] = {}
         for i in e.shapes:
             si = self._shapes[i]
