@@ -285,6 +285,7 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
             "planning_s": float(pl.planning_s),
             "validation_s": float(pl.validation_s),
             "checks": int(pl.checks),
+            "planner": str(getattr(pl, "planner", opt.planner)),
         }
 
     stages["collision_load_planning"] = time.perf_counter() - t0 - stages["placement"]
@@ -454,7 +455,9 @@ def _attempt(cell, motion, robots, cand, comps, opt, progress):
     except PlanningError as e:
         return f"planning: {e}"
     for k, pl in plans.items():
-        _say(progress, f"      {k}: {pl.path.shape[0]} waypoints, {pl.length_rad:.3f} rad, planned in {pl.planning_s:.3f} s")
+        how = getattr(pl, "planner", opt.planner)
+        how = "the straight joint segment is free" if how == "direct" else how
+        _say(progress, f"      {k}: {pl.path.shape[0]} waypoints, {pl.length_rad:.3f} rad, planned in {pl.planning_s:.3f} s ({how})")
     return {"robot": robot, "world": world, "load": load, "plans": plans, "lim": lim, "fixture": fixture,
             "specimen": specimen, "collision": collision, "load_clearance": lc}
 
@@ -537,7 +540,8 @@ def _write_report(out: Path, res: DryRunResult, opt: DryRunOptions) -> None:
         for k in ("approach", "retreat"):
             if "planning_s" in n.get(k, {}):
                 d = n[k]
-                L.append(f"- {k}: {d['waypoints']} waypoints, {d['length_rad']:.3f} rad, planned in {d['planning_s']:.3f} s, "
+                how = "direct: the straight joint segment is collision-free" if d.get("planner") == "direct" else d.get("planner", opt.planner)
+                L.append(f"- {k} ({how}): {d['waypoints']} waypoints, {d['length_rad']:.3f} rad, planned in {d['planning_s']:.3f} s, "
                          f"validated in {d['validation_s']:.3f} s ({d['checks']} checks)")
         L.append("")
         L += ["Preview: approach and retreat in real time, the load phase compressed to "
