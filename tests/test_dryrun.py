@@ -80,18 +80,23 @@ def test_trajectory_phases_and_speed_from_csv(run):
 
 
 def test_paths_collision_free_under_pybullet(run):
+    rc, out = run
+    _pybullet_check(out, CELL)
+
+
+def _pybullet_check(out, cell_file):
     """Every sample of approach and retreat (<= 1 deg apart at 12 ms) and of the load path,
-    checked with PyBullet's closest points against the other robot, the field, the fixture
-    and the specimen of the run (the jaw-specimen contact excepted)."""
+    checked with PyBullet's closest points against the other robot (where the cell parks
+    it), the field, the fixture and the specimen of the run (the jaw-specimen contact
+    excepted)."""
     import pybullet as p
 
     from casp_twin.cell import load_cell
     from casp_twin.twin import FIELD, Twin
 
-    rc, out = run
     meta = json.loads((out / "trajectory.json").read_text())["meta"]["scene"]
     name = meta["robot"]
-    cell = load_cell(CELL)
+    cell = load_cell(cell_file)
     d = _csv(out)
     step = np.abs(np.diff(d["q"], axis=0)).max(axis=1)
     moving = d["phase"][1:] != "load"
@@ -258,3 +263,25 @@ def test_densify_hand_case():
     assert D.shape == (11, 6)
     np.testing.assert_allclose(D[[0, -1]], P)
     assert math.degrees(np.abs(np.diff(D, axis=0)).max()) <= 1.0 + 1e-12
+
+
+def test_blocking_robot_makes_ompl_plan(tmp_path, capsys):
+    """robot_2 parked over the field (A1 -150, A2 -30, A3 30 deg) blocks robot_1's straight
+    joint segment: the approach is planned by RRTConnect, and the timed trajectory through its
+    waypoints is collision-free under PyBullet as well."""
+    text = (ROOT / "scenes" / "dual_cell.yaml").read_text()
+    i = text.rindex("home_deg: [0, -90, 90, 0, 0, 0]")
+    cell = tmp_path / "blocked.yaml"
+    cell.write_text(text[:i] + "home_deg: [-150, -30, 30, 0, 0, 0]" + text[i + len("home_deg: [0, -90, 90, 0, 0, 0]") :])
+    out = tmp_path / "run"
+    rc = main(["dryrun", "--cell", str(cell), "--motion", TENSILE, "--out", str(out), "--robot", "robot_1", "--seed", "0"])
+    assert rc == 0, capsys.readouterr().err
+    rep = (out / "report.md").read_text()
+    assert "approach (RRTConnect)" in rep
+    tj = json.loads((out / "trajectory.json").read_text())
+    assert tj["meta"]["scene"]["robot"] == "robot_1"
+    np.testing.assert_allclose(tj["meta"]["scene"]["q"]["robot_2"], np.radians([-150, -30, 30, 0, 0, 0]))
+    from casp_twin.export import parse_krl_dat
+
+    assert sum(1 for k in parse_krl_dat(out / "casp_dryrun.dat") if k.startswith("XAP")) >= 3  # via waypoints
+    _pybullet_check(out, cell)
