@@ -37,6 +37,7 @@ from .errors import InfeasibleError, InputError
 from .poses import matrix_to_abc, pose_dict
 
 DEFAULT_PROGRAM = "casp_dryrun"
+OUTPUT_FILES = ("placement.json", "trajectory.csv", "trajectory.json", "preview.html", "heatmap.png", "report.md")
 SPECIMEN_DIAMETER = 0.02  # [m] when the motion gives none
 
 
@@ -224,6 +225,10 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    # stale outputs of an earlier run must not pass for this run's (only our own file names)
+    for stale in OUTPUT_FILES + (f"{opt.program}.src", f"{opt.program}.dat"):
+        if (out / stale).is_file():
+            (out / stale).unlink()
     res = DryRunResult(False, "", out)
     nums = res.numbers
     nums["motion"] = motion.name

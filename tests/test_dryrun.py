@@ -205,6 +205,8 @@ def test_preview_cli_from_run(run, tmp_path, capsys):
 
 
 def test_infeasible_motion_exits_1_with_reason(tmp_path, capsys):
+    (tmp_path / "preview.html").write_text("from an earlier run")  # must not survive a failed run
+    (tmp_path / "notes.txt").write_text("not ours")
     rc = main(["dryrun", "--cell", CELL, "--motion", str(ROOT / "scenes" / "motions" / "tensile_60kN.yaml"), "--out", str(tmp_path), "--json"])
     assert rc == 1
     cap = capsys.readouterr()
@@ -214,6 +216,7 @@ def test_infeasible_motion_exits_1_with_reason(tmp_path, capsys):
     assert doc["numbers"]["placement"]["feasible"] is False and doc["numbers"]["placement"]["suggestions"]
     assert "FAILED: no feasible placement" in (tmp_path / "report.md").read_text()
     assert json.loads((tmp_path / "placement.json").read_text())["feasible"] is False
+    assert not (tmp_path / "preview.html").exists() and (tmp_path / "notes.txt").exists()
 
 
 def test_planning_failure_is_reported(tmp_path, monkeypatch, capsys):
