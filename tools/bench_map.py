@@ -95,6 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--build-workers", type=int, default=None, help="processes of the build (default: every core)")
     args = ap.parse_args(argv)
 
+    load_before = os.getloadavg()[0]
     robot = load_robot("kr1000_titan")
     ext = slice_extent(robot, ABC, "reach", args.step)
     compute_slice(robot, Z, ABC, "fz+", step=0.1, extent=ext, workers=1)  # warm-up
@@ -178,12 +179,15 @@ def main(argv=None) -> int:
         "versions": {"casp_twin": __version__, "numpy": np.__version__, "python": platform.python_version()},
         "cpu": _cpu(),
         "cores": os.cpu_count(),
+        # other jobs on the same cores slow every number down: the 1-minute load before and after
+        "loadavg_1min": [load_before, os.getloadavg()[0]],
         "date": time.strftime("%Y-%m-%d"),
     }
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
-    print(f"casp-twin {__version__}, numpy {np.__version__}, {res['cpu']}, {res['cores']} cores")
+    print(f"casp-twin {__version__}, numpy {np.__version__}, {res['cpu']}, {res['cores']} cores, "
+          f"load average {load_before:.2f} before, {res['loadavg_1min'][1]:.2f} after")
     print(f"on-demand Figure 3 slice, {n_points} points at {args.step:g} m, {args.workers} processes: "
           f"{t_slice:.2f} s (target {SLICE_TARGET_S:g} s: ratio target/time {res['slice_target_ratio']:.2f}); "
           f"plain path {t_plain:.2f} s, {res['slice_speedup_vs_plain']:.1f}x; identical: {identical}; "
