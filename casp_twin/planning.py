@@ -22,6 +22,7 @@ from ``q_from`` to ``q_to`` while everything else stays where the world has it:
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass
 
@@ -35,6 +36,11 @@ MAX_TCP_STEP = 0.01  # [m] TCP travel between dense checks
 #: on the first attempt; halved on each retry after a failed dense check
 OMPL_SEGMENT = 0.02
 MAX_ATTEMPTS = 4
+#: OMPL geometric planners accepted by name. Measured on the pillar scene of
+#: tests/test_planning.py (5 s limit): RRTConnect 0.4 s, PRM 0.5 s, KPIECE1 / BKPIECE1 /
+#: LBKPIECE1 about 1.5 s; the optimizing ones (RRTstar, InformedRRTstar, SORRTstar, PRMstar,
+#: BITstar) use the whole limit; RRT found only approximate solutions. FMT and BFMT are not
+#: offered: they overran the time limit (FMT took 10.9 s of 5).
 PLANNERS = (
     "RRTConnect",
     "RRT",
@@ -48,8 +54,6 @@ PLANNERS = (
     "BKPIECE1",
     "LBKPIECE1",
     "BITstar",
-    "FMT",
-    "BFMT",
 )
 
 
@@ -171,11 +175,13 @@ def _solve_once(world, name, q_from, q_to, seed, time_limit, planner, segment):
         ss = og.SimpleSetup(space)
         is_valid = world.is_valid
         buf = np.empty(6)
+        lock = threading.Lock()  # PRM grows its roadmap in a second thread; the world is stateful
 
         def valid(state) -> bool:
-            for i in range(6):
-                buf[i] = state[i]
-            return bool(is_valid(name, buf))
+            with lock:
+                for i in range(6):
+                    buf[i] = state[i]
+                return bool(is_valid(name, buf))
 
         ss.setStateValidityChecker(valid)
         start, goal = space.allocState(), space.allocState()
