@@ -150,6 +150,7 @@ def main(argv=None) -> int:
     r50, r95 = pct(t_range)
     res = {
         "slice_s": t_slice,
+        "slice_min_s": float(min(ts)),
         "slice_points": n_points,
         "slice_workers": args.workers,
         "slice_step_m": args.step,
@@ -189,7 +190,7 @@ def main(argv=None) -> int:
     print(f"casp-twin {__version__}, numpy {np.__version__}, {res['cpu']}, {res['cores']} cores, "
           f"load average {load_before:.2f} before, {res['loadavg_1min'][1]:.2f} after")
     print(f"on-demand Figure 3 slice, {n_points} points at {args.step:g} m, {args.workers} processes: "
-          f"{t_slice:.2f} s (target {SLICE_TARGET_S:g} s: ratio target/time {res['slice_target_ratio']:.2f}); "
+          f"{t_slice:.2f} s median, {min(ts):.2f} s best (target {SLICE_TARGET_S:g} s: ratio target/time {res['slice_target_ratio']:.2f}); "
           f"plain path {t_plain:.2f} s, {res['slice_speedup_vs_plain']:.1f}x; identical: {identical}; "
           f"peak {peak[0] / 1e3:.1f} kN")
     print(f"build of workspace.yaml: {rep.poses} poses, {rep.configurations} configurations in {rep.seconds:.2f} s "
