@@ -17,8 +17,9 @@ What :meth:`CollisionWorld.check` tests for robot ``name`` at ``q``: its links a
 field, the fixtures and specimens, every other robot at that robot's current configuration
 (:meth:`CollisionWorld.set_q`), and its own links against each other except the
 *allowed-collision list*. A pair violates the clearance when its distance is below
-``margin`` (default 0.02 m); touching or overlapping pairs have distance <= 0 (signed
-distance, negative = penetration depth, for primitives).
+``margin`` (default 0.02 m). Overlapping pairs have distance -1: FCL's unsigned distance
+(its signed-distance mode aborted the process on touching cylinders, fcl 0.7 / libccd), so
+there is no penetration depth.
 
 Allowed-collision list of each robot (built in :meth:`CollisionWorld.from_cell`, readable as
 :attr:`CollisionWorld.allowed`):
@@ -33,11 +34,20 @@ Allowed-collision list of each robot (built in :meth:`CollisionWorld.from_cell`,
    (0, -90, 90, 0, 0, 0) deg there are none: its closest non-adjacent pair at home is
    ``link_4``-``link_6`` at 0.045 m (a test asserts both).
 
-Broadphase: one ``fcl.DynamicAABBTreeCollisionManager`` per robot and one for the static
-environment. Margin queries use the manager's distance traversal with the running bound held
-at ``margin``, so every pair whose AABBs are closer than the margin reaches the narrow phase
-and nothing farther does. FCL's callbacks hand over copies of the collision objects, so each
-object owns its own geometry and an ``id(geometry) -> index`` map names what was hit.
+Two query paths, compared with each other and with a brute-force loop in the tests:
+
+- :meth:`CollisionWorld.check` / :meth:`~CollisionWorld.min_distance` (reports): FCL's
+  broadphase, one ``fcl.DynamicAABBTreeCollisionManager`` per robot body (so same-body and
+  adjacent pairs are never even visited) and one for the environment. Margin queries use the
+  managers' distance traversal with the running bound held at ``margin``, so every pair whose
+  AABBs are closer than the margin reaches the narrow phase. FCL's callbacks hand over copies
+  of the collision objects, so each object owns its own geometry and an
+  ``id(geometry) -> index`` map names what was hit.
+- :meth:`CollisionWorld.is_valid` (the planners' yes/no): bounding spheres of every shape,
+  one numpy pass over all candidate pairs, then FCL's exact distance only for the pairs that
+  may be within the margin, closest first, stopping at the first violation; FCL objects are
+  moved lazily, only when a pair needs them. Measured 2-4x faster than the managers here
+  (about 21 shapes per titan; the Python callback per visited pair dominates the managers).
 """
 
 from __future__ import annotations
@@ -63,8 +73,8 @@ class CollisionReport:
     Attributes:
         ok: True when every checked pair is at least ``margin`` apart.
         pairs: the pairs closer than the margin, as sorted unique ``(a, b)`` names (link level).
-        min_distance: smallest distance [m] over all checked pairs (negative: penetration,
-            for primitives; ``-1`` stands for "overlapping" where FCL gives no depth).
+        min_distance: smallest distance [m] over all checked pairs; ``-1`` when some pair
+            overlaps (FCL's unsigned distance gives no depth); ``inf`` with nothing to check.
         closest: the names of the pair at ``min_distance``.
     """
 
@@ -742,7 +752,7 @@ class CollisionWorld:
 
     def min_distance(self, name: str, q=None) -> float:
         """Smallest distance [m] from robot ``name`` (at ``q``) to anything it is checked
-        against (allowed pairs excluded); <= 0 when something touches or overlaps."""
+        against (allowed pairs excluded); -1 when something overlaps."""
         e = self._entry(name)
         if q is not None:
             self.set_q(name, q)
@@ -772,4 +782,31 @@ class CollisionWorld:
                     continue
                 d = fcl.distance(si.obj, self._shapes[j].obj, req, fcl.DistanceResult())
                 out[si.link] = min(out.get(si.link, math.inf), float(d))
+        return out
+
+    def link_pair_distances(self, name: str, other: str, q=None) -> dict[tuple[str, str], float]:
+        """Distance [m] of every (link of ``name``, link or object of ``other``) pair, brute
+        force; ``other == name`` gives the self pairs (each once, allowed ones included)."""
+        e = self._entry(name)
+        if q is not None:
+            self.set_q(name, q)
+        for o in self._robots.values():
+            self._sync(o)
+        if other in self._robots:
+            targets = self._robots[other].shapes
+        else:
+            targets = [i for i, s in enumerate(self._shapes) if s.link == other]
+            if not targets:
+                raise InputError(f"collision world: unknown name {other!r}")
+        req = fcl.DistanceRequest()
+        out: dict[tuple[str, str], float] = {}
+        for i in e.shapes:
+            si = self._shapes[i]
+            for j in targets:
+                sj = self._shapes[j]
+                if other == name and (j <= i or si.link == sj.link):
+                    continue
+                d = float(fcl.distance(si.obj, sj.obj, req, fcl.DistanceResult()))
+                key = (si.link, sj.link) if other != name else tuple(sorted((si.link, sj.link)))
+                out[key] = min(out.get(key, math.inf), d)
         return out

@@ -281,3 +281,42 @@ def test_errors(cell):
         w.check("robot_9", np.zeros(6))
     with pytest.raises(InputError):
         w.set_q("robot_1", np.radians([0, -90, 90, 0, 0, 400]))  # A6 beyond its limit
+
+
+def test_self_distances_match_pybullet(cell, twin):
+    """Self pairs of robot_1 (not on the allowed list) at seeded configurations, against
+    PyBullet's closest points of the body with itself: within 5 mm where both see a gap, the
+    same collide / no-collide answer away from the boundary. A3 at its 145 deg limit folds the
+    forearm onto the upper arm: link_2 - link_4 collide in both."""
+    w = CollisionWorld.from_cell(cell)
+    e = w._entry("robot_1")
+    allowed = set(w.allowed)
+    rng = np.random.default_rng(8)
+    qs = rng.uniform(e.robot.lower, e.robot.upper, size=(80, 6))
+    qs[0] = np.radians([0.0, -90.0, 145.0, 0.0, 0.0, 0.0])
+    compared, collide, free = 0, 0, 0
+    for k, q in enumerate(qs):
+        twin.set_q("robot_1", q)
+        pb: dict[tuple[str, str], float] = {}
+        for c in twin.closest_points("robot_1", "robot_1", 0.3):
+            key = tuple(sorted((f"robot_1/{c.link_a}", f"robot_1/{c.link_b}")))
+            pb[key] = min(pb.get(key, math.inf), c.distance)
+        fc = w.link_pair_distances("robot_1", "robot_1", q)
+        for key, d_fcl in fc.items():
+            if key in allowed:
+                continue
+            d_pb = pb.get(key, math.inf)
+            if d_fcl > 0 and d_pb < 0.25:
+                assert d_pb == pytest.approx(d_fcl, abs=0.005), (key, k)
+                compared += 1
+            if d_pb < -0.02:
+                assert d_fcl < 0, (key, k)
+                collide += 1
+            if d_fcl > 0.02:
+                assert d_pb > 0, (key, k)
+                free += 1
+        if k == 0:
+            assert fc[("robot_1/link_2", "robot_1/link_4")] < 0
+            assert pb[("robot_1/link_2", "robot_1/link_4")] < -0.02
+            assert ("robot_1/link_2", "robot_1/link_4") in w.check("robot_1", q).pairs
+    assert compared > 30 and collide > 0 and free > 100
