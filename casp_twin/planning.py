@@ -268,6 +268,7 @@ def plan_joint_path(
         return result(pts, dense, "direct", int(seed), 0)
     segment = OMPL_SEGMENT
     last = "no attempt"
+    attempt = -1
     try:
         for attempt in range(MAX_ATTEMPTS):
             left = t_end - time.perf_counter()
@@ -291,6 +292,11 @@ def plan_joint_path(
             segment /= 2
     finally:
         world.set_q(robot_name, q_from)
+    if attempt == MAX_ATTEMPTS - 1 and last.startswith("attempt"):
+        raise PlanningError(
+            f"no collision-free path for {robot_name}: each of the {MAX_ATTEMPTS} paths "
+            f"{planner} found (seed {seed}) collided under the dense check ({last})"
+        )
     raise PlanningError(
         f"no collision-free path for {robot_name} within the time limit of {time_limit:g} s "
         f"(planner {planner}, seed {seed}; {last})"

@@ -155,3 +155,21 @@ def test_input_errors(world, home, q_case):
     with pytest.raises(InputError, match="joint_6"):
         plan_joint_path(world, "robot_1", home, np.r_[q_case[:5], 7.0])
     assert "RRTConnect" in PLANNERS
+
+
+def test_coarse_ompl_paths_are_rejected_not_returned(world, home, q_case, monkeypatch):
+    """With OMPL's own motion checks made far too coarse (one check per 4 rad), the paths it
+    finds sweep through the pillar; the dense re-validation rejects them and plans again with
+    a finer resolution: what comes back (if anything) is collision-free."""
+    import casp_twin.planning as planning
+
+    monkeypatch.setattr(planning, "OMPL_SEGMENT", 4.0)
+    robot = world._entry("robot_1").robot
+    try:
+        res = plan_joint_path(world, "robot_1", home, q_case, seed=2, time_limit=30.0)
+    except PlanningError as e:
+        assert "collided under the dense check" in str(e)
+        return
+    assert res.attempts > 1
+    fine = densify(robot, res.path, math.radians(0.5), 0.005)
+    assert all(world.check("robot_1", q).ok for q in fine)
