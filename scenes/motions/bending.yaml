@@ -8,7 +8,7 @@ start:
 fixture:
   name: three_point_supports
   footprint_m: [0.80, 0.30]    # supports 0.8 m apart along the load-frame x axis
-  height_m: 0.45
+  height_m: 0.60      # ESTIMATE: support tops; + beam depth 0.05 m + a 0.30 m punch held in the upper jaw = start z 0.95 m
 specimen:
   material: steel
   length_m: 0.90
