@@ -111,10 +111,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
 
+    load_before = os.getloadavg()
     cell, world = scene()
     robot = world._entry("robot_1").robot
     work = pairs(cell, world, a.pairs, a.seed, hard=not a.easy, clearance=a.clearance)
     wall, plan_s, val_s, lengths, tcp, checks, planners, fails = [], [], [], [], [], [], [], []
+    detour = []  # path length / straight joint-space distance
     for k, (qa, qb) in enumerate(work):
         t0 = time.perf_counter()
         try:
@@ -126,6 +128,7 @@ def main(argv=None) -> int:
         plan_s.append(res.planning_s)
         val_s.append(res.validation_s)
         lengths.append(res.length_rad)
+        detour.append(res.length_rad / float(np.linalg.norm(qb - qa)))
         tcp.append(res.tcp_length_m)
         checks.append(res.checks)
         planners.append(res.planner)
@@ -152,6 +155,8 @@ def main(argv=None) -> int:
         "validation_p95_s": pct(val_s, 95),
         "path_length_median_rad": pct(lengths, 50),
         "path_length_p95_rad": pct(lengths, 95),
+        "detour_median": pct(detour, 50),
+        "detour_p95": pct(detour, 95),
         "tcp_length_median_m": pct(tcp, 50),
         "dense_checks_median": pct(checks, 50),
         "needed_planner": sum(p != "direct" for p in planners),
@@ -164,6 +169,8 @@ def main(argv=None) -> int:
         "numpy": np.__version__,
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
+        "loadavg_before": list(load_before),
+        "loadavg_after": list(os.getloadavg()),
     }
     if a.json:
         print(json.dumps(out))
@@ -181,9 +188,11 @@ def main(argv=None) -> int:
     print(f"  dense validation    median {out['validation_median_s']:.3f} s, p95 {out['validation_p95_s']:.3f} s")
     print(
         f"path length           median {out['path_length_median_rad']:.2f} rad, p95 "
-        f"{out['path_length_p95_rad']:.2f} rad; TCP median {out['tcp_length_median_m']:.2f} m; "
+        f"{out['path_length_p95_rad']:.2f} rad (x{out['detour_median']:.2f} / x{out['detour_p95']:.2f} "
+        f"the straight joint distance); TCP median {out['tcp_length_median_m']:.2f} m; "
         f"dense checks median {out['dense_checks_median']:.0f}"
     )
+    print(f"load average before {load_before[0]:.2f}, after {out['loadavg_after'][0]:.2f} (shared cores slow everything)")
     for f in fails:
         print("FAIL", f)
     return 0
