@@ -8,7 +8,7 @@ controller's interpolation cycle):
   ``s in [0, 1]`` along the straight joint-space segment ``q(s) = q_a + s (q_b - q_a)``: Ruckig
   gets the tightest of the six joints' velocity, acceleration and jerk limits divided by that
   joint's share of the segment, so the timed motion stays exactly on the segment the planner
-  validated and no joint exceeds its limits. Ruckig's ``intermediate_positions`` (its cloud
+  validated and no joint exceeds its limits. Ruckig's intermediate-waypoint mode (its cloud
   waypoint mode) is never used.
 * **The load path**: a path parameter ``s(t)`` along the straight TCP line (or the rotation
   about the load direction) at the motion's velocity; the joints follow by IK on the

@@ -32,7 +32,7 @@ PyBullet facts this module relies on, each checked by ``tests/test_twin_referenc
 - Joint positions etc. go to ``calculateJacobian`` / ``calculateInverseDynamics`` as Python
   lists of floats: numpy arrays crash the process.
 - A link without ``<inertial>`` gets 1 kg (the kernels: 0 kg), so such links get a 1e-6 kg
-  placeholder in a temporary copy of the URDF.
+  stand-in mass in a temporary copy of the URDF.
 """
 
 from __future__ import annotations
