@@ -40,7 +40,9 @@ MAX_ATTEMPTS = 4
 #: tests/test_planning.py (5 s limit): RRTConnect 0.4 s, PRM 0.5 s, KPIECE1 / BKPIECE1 /
 #: LBKPIECE1 about 1.5 s; the optimizing ones (RRTstar, InformedRRTstar, SORRTstar, PRMstar,
 #: BITstar) use the whole limit; RRT found only approximate solutions. FMT and BFMT are not
-#: offered: they overran the time limit (FMT took 10.9 s of 5).
+#: offered: they overran the time limit (FMT took 10.9 s of 5). Same seed, same path holds for
+#: the single-threaded planners; PRM / PRMstar grow their roadmap in a second thread, so their
+#: paths can depend on thread timing.
 PLANNERS = (
     "RRTConnect",
     "RRT",
