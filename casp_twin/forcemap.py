@@ -28,7 +28,9 @@ import hashlib
 import json
 import math
 import os
+import signal
 import sqlite3
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -571,6 +573,11 @@ def _unit_rows(out):
     return uid, o, iz, pose_rows, cfg
 
 
+def _ignore_sigint():
+    """Pool workers leave Ctrl-C to the parent, which stops the build cleanly."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _compute_rows(unit):
     return _unit_rows(_compute_unit(unit))
 
@@ -586,7 +593,10 @@ def _write_unit(con: sqlite3.Connection, unit_rows) -> int:
         con.execute("INSERT INTO units VALUES (?, ?, ?, ?, ?, ?)", (uid, o + 1, iz + 1, len(pose_rows), len(cfg), now))
         con.execute("COMMIT")
     except BaseException:
-        con.execute("ROLLBACK")
+        # an interrupt can land after COMMIT finished: then the unit is stored whole and there
+        # is nothing to roll back (ROLLBACK would raise and hide the KeyboardInterrupt)
+        if con.in_transaction:
+            con.execute("ROLLBACK")
         raise
     return len(pose_rows)
 
@@ -709,22 +719,42 @@ def build_map(spec, out, robot=None, workers: int | None = None, unit_size: int 
                    dynamic_ncols=True, smoothing=0.1)
     R = [pose_matrix(np.zeros(3), abc)[:3, :3] for abc in spec.orientations]
     _BUILD.update(robot=robot, idx=idx, zs=zs, step=spec.step, filters=spec.filters, R=R)
+    # Ctrl-C only sets a flag; the loop stops after the unit in hand is stored whole. A
+    # KeyboardInterrupt raised at an arbitrary point could land inside SQLite or inside the
+    # pool's result handling and leave the pool hanging.
+    stop = {"requested": False}
+    in_main = threading.current_thread() is threading.main_thread()
+
+    def _on_sigint(signum, frame):
+        if stop["requested"]:  # a second Ctrl-C: stop at once
+            raise KeyboardInterrupt
+        stop["requested"] = True
+
+    old_handler = signal.signal(signal.SIGINT, _on_sigint) if in_main else None
     try:
         if workers == 1 or len(todo) <= 1:
             for u in todo:
                 n = _write_unit(con, _compute_rows(u))
                 if bar is not None:
                     bar.update(n)
+                if stop["requested"]:
+                    raise KeyboardInterrupt
         else:
             import multiprocessing as mp
 
             ctx = mp.get_context("fork")
-            with ctx.Pool(workers) as pool:
+            with ctx.Pool(workers, initializer=_ignore_sigint) as pool:
                 for outp in pool.imap_unordered(_compute_rows, todo):
                     n = _write_unit(con, outp)
                     if bar is not None:
                         bar.update(n)
+                    if stop["requested"]:
+                        raise KeyboardInterrupt
+        if stop["requested"]:
+            raise KeyboardInterrupt
     finally:
+        if in_main:
+            signal.signal(signal.SIGINT, old_handler)
         _BUILD.clear()
         if bar is not None:
             bar.close()
