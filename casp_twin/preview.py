@@ -475,4 +475,25 @@ def dryrun_scene(vis, cell, robots: dict, scene: dict, t=None, q=None, fps: int 
         sc.add_triad("start_pose", np.asarray(scene["T_cell_start"], dtype=float))
     if t is not None and q is not None and scene.get("robot"):
         sc.animate(scene["robot"], t, q, fps=fps)
+    frame_cell_camera(vis, cell)
     return sc
+
+
+def frame_cell_camera(vis, cell) -> None:
+    """Frame the clamping field and both robots from across the field and above.
+
+    meshcat's orbit camera always looks at the viewer's origin (this meshcat has no command
+    to move its target), so the scene's top-level nodes are shifted to put the field centre
+    there; the camera then sits back and up from it. Coordinates read off the viewer are
+    therefore relative to the field centre (the exported files keep cell/base frames).
+    """
+    import meshcat.transformations as tf
+
+    f = cell.field
+    target = np.array([0.5 * f.length, 0.5 * f.width, f.surface_z + 0.8])
+    shift = tf.translation_matrix(-target)
+    for top in ("robots", "cell", "objects", "paths"):
+        vis[top].set_transform(shift)
+    offset = np.array([-0.15 * f.length, 1.2 * f.width + 4.0, 0.45 * f.length])  # cell axes, z up: from across the field
+    # the camera node below "rotated" is y-up (three.js): (x, y, z)_cell -> (x, z, -y)
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [float(offset[0]), float(offset[2]), float(-offset[1])])
