@@ -254,6 +254,7 @@ class Twin:
         self._robots: dict[str, _Entry] = {}
         self._tmp: Path | None = None
         self.field_body: int | None = None
+        self._static: dict[str, int] = {}  # fixtures, specimens: name -> body id
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
@@ -299,7 +300,52 @@ class Twin:
             if self.field_body is None:
                 raise InputError("the twin has no clamping field; call load_cell first")
             return self.field_body
+        if name in self._static:
+            return self._static[name]
         return self._entry(name).body
+
+    def _add_static(self, name: str, shape: int, T_world) -> str:
+        if name in self._static or name in self._robots or name == FIELD:
+            raise InputError(f"the twin already has a body named {name!r}")
+        T = _check_T(T_world, f"{name} pose")
+        self._static[name] = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=shape,
+            basePosition=[float(v) for v in T[:3, 3]],
+            baseOrientation=_quat(T[:3, :3]),
+            physicsClientId=self.cid,
+        )
+        return name
+
+    def add_box(self, name: str, center, size, yaw: float = 0.0) -> str:
+        """A static box (e.g. a clamping fixture): ``center`` (3,) and ``size`` (3,) [m] in the
+        world (cell) frame, turned by ``yaw`` [rad] about z; the same objects as
+        :meth:`casp_twin.collision.CollisionWorld.from_cell` takes, so the two stay in sync."""
+        size = np.asarray(size, dtype=float)
+        if size.shape != (3,) or not np.all(np.isfinite(size) & (size > 0)):
+            raise InputError(f"{name}: box size must be 3 numbers > 0 m, got {size.tolist()}")
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=[float(v) / 2 for v in size], physicsClientId=self.cid)
+        T = np.eye(4)
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        T[:3, :3] = [[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]
+        T[:3, 3] = np.asarray(center, dtype=float)
+        return self._add_static(name, shape, T)
+
+    def add_cylinder(self, name: str, p0, p1, radius: float) -> str:
+        """A static cylinder from ``p0`` to ``p1`` (3,) [m], world (cell) frame (e.g. a specimen)."""
+        p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+        axis = p1 - p0
+        length = float(np.linalg.norm(axis))
+        if not (length > 0 and math.isfinite(length) and radius > 0):
+            raise InputError(f"{name}: cylinder needs two distinct points and a radius > 0 m, got length {length}, radius {radius}")
+        z = axis / length
+        x = np.cross([0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        T[:3, 3] = 0.5 * (p0 + p1)
+        shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=float(radius), height=length, physicsClientId=self.cid)
+        return self._add_static(name, shape, T)
 
     def T_world_base(self, name: str) -> np.ndarray:
         """(4, 4) base pose of robot ``name`` in the world (cell) frame."""
@@ -518,7 +564,7 @@ class Twin:
         if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance >= 0):
             raise InputError(f"distance must be a finite number >= 0 m, got {distance}")
         ba, bb = self.body(a), self.body(b)
-        names = {FIELD: {-1: FIELD}}
+        names = {FIELD: {-1: FIELD}, **{k: {-1: k} for k in self._static}}
         for n, e in self._robots.items():
             names[n] = {i: k for k, i in e.link_index.items()}
         pts = p.getClosestPoints(ba, bb, float(distance), physicsClientId=self.cid)

@@ -320,3 +320,43 @@ def test_self_distances_match_pybullet(cell, twin):
             assert pb[("robot_1/link_2", "robot_1/link_4")] < -0.02
             assert ("robot_1/link_2", "robot_1/link_4") in w.check("robot_1", q).pairs
     assert compared > 30 and collide > 0 and free > 100
+
+
+def test_fixture_and_specimen_match_pybullet(cell):
+    """The twin holds the same fixture box (turned 30 deg) and specimen cylinder as the FCL
+    world; per-link distances of robot_1 near them agree within 5 mm (PyBullet's cylinder is
+    an inscribed polytope plus ~1 mm margin), and collide / no-collide agrees off the boundary.
+
+    Compared below 0.25 m only: for coaxial cylinders (the flange disc straight above the
+    specimen) FCL 0.7's GJK over-reports larger distances (0.472 m for a true 0.424 m, 0.587
+    for 0.550; where it starts depends on the shapes' sizes), while it is exact at the
+    distances a 2 cm clearance margin is about (scanned: below 0.3 m in every case tried)."""
+    fixture = ((2.0, 0.9, 0.55), (0.3, 0.2, 1.1), math.radians(30.0))
+    specimen = ((2.0, 0.9, 1.1), (2.0, 0.9, 1.3), 0.006)
+    w = CollisionWorld.from_cell(cell, fixtures=[fixture], specimens=[specimen])
+    with Twin() as tw:
+        tw.load_cell(cell)
+        tw.add_box("fixture_0", fixture[0], fixture[1], yaw=fixture[2])
+        tw.add_cylinder("specimen_0", specimen[0], specimen[1], specimen[2])
+        r = w._entry("robot_1").robot
+        # start configurations above the specimen, then lowered towards and into it
+        base = r.ik(pose_matrix((0.5, 1.70, 1.45), CASE_ABC))[0][0]
+        compared = collided = 0
+        for dz in np.linspace(0.0, -0.35, 29):
+            sols = r.ik(pose_matrix((0.5, 1.70, 1.45 + dz), CASE_ABC))
+            q = min((s[0] for s in sols), key=lambda v: float(np.abs(v - base).sum()))
+            tw.set_q("robot_1", q)
+            for name in ("fixture_0", "specimen_0"):
+                fc = {k.split("/", 1)[1]: v for k, v in w.link_distances("robot_1", name, q).items()}
+                pb = _pybullet_link_min(tw, "robot_1", name)
+                for link, d_fcl in fc.items():
+                    d_pb = pb.get(link, math.inf)
+                    if d_fcl > 0 and d_pb < 0.25:
+                        assert d_pb == pytest.approx(d_fcl, abs=0.005), (link, name, dz)
+                        compared += 1
+                    if d_fcl > 0.02:
+                        assert d_pb > 0, (link, name, dz)
+                    if d_pb < -0.02:
+                        assert d_fcl < 0, (link, name, dz)
+                        collided += 1
+        assert compared >= 8 and collided > 0
