@@ -683,26 +683,31 @@ def _yaml_error(src: str, err: yaml.YAMLError) -> InputError:
     return InputError(_one_line(f"{src}: {kind}{where}: {detail}"))
 
 
-def load_cell(path: str | Path) -> Cell:
-    """Read and validate a cell file; every problem is a one-line :class:`InputError`."""
+def read_yaml_file(path: str | Path, what: str):
+    """Read a YAML file strictly (duplicate keys refused) for ``what`` ("cell file", "motion
+    file", ...); every problem is a one-line :class:`InputError` naming the file."""
     src = str(path)
     p = Path(path)
     if not p.exists():
-        raise InputError(f"{src}: cell file not found")
+        raise InputError(f"{src}: {what} not found")
     if p.is_dir():
-        raise InputError(f"{src}: is a directory, expected a cell YAML file")
+        raise InputError(f"{src}: is a directory, expected a {what} (YAML)")
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
         raise InputError(f"{src}: not UTF-8 text (byte {e.start})") from None
     except OSError as e:
-        raise InputError(f"{src}: cannot read cell file: {e.strerror or e}") from None
+        raise InputError(f"{src}: cannot read {what}: {e.strerror or e}") from None
     try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
     except yaml.YAMLError as e:
         raise _yaml_error(src, e) from None
     except RecursionError:
         raise InputError(f"{src}: YAML error: nested too deeply") from None
     except ValueError as e:  # e.g. an integer literal longer than Python's digit limit
         raise InputError(_one_line(f"{src}: YAML error: {e}")) from None
-    return _parse_cell(data, src)
+
+
+def load_cell(path: str | Path) -> Cell:
+    """Read and validate a cell file; every problem is a one-line :class:`InputError`."""
+    return _parse_cell(read_yaml_file(path, "cell file"), str(path))

@@ -28,18 +28,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .cell import (
     _Ctx,
     _mapping,
     _number,
     _show,
-    _StrictLoader,
     _string,
     _type_name,
     _vector,
-    _yaml_error,
+    read_yaml_file,
 )
 from .errors import InputError
 from .ik import LABELS
@@ -327,21 +325,9 @@ def load_map_spec(path: str | Path) -> MapSpec:
     """Read and validate a map spec; every problem is a one-line :class:`InputError`
     ``<file>: <field> <rule>, got <value>``."""
     src = str(path)
+    data = read_yaml_file(path, "map spec file")
     p = Path(path)
-    if not p.exists():
-        raise InputError(f"{src}: map spec file not found")
-    if p.is_dir():
-        raise InputError(f"{src}: is a directory, expected a map spec YAML file")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(f"{src}: not UTF-8 text (byte {e.start})") from None
-    except OSError as e:
-        raise InputError(f"{src}: cannot read map spec: {e.strerror or e}") from None
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
-    except yaml.YAMLError as e:
-        raise _yaml_error(src, e) from None
+    text = p.read_text(encoding="utf-8")  # kept verbatim in the map metadata
     root = _Ctx(src, "")
     if not isinstance(data, dict):
         what = "an empty document" if data is None else f"{_show(data)} ({_type_name(data)})"

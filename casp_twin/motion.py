@@ -485,28 +485,8 @@ def _parse(data: Any, source: str | None) -> Motion:
 
 def load_motion(path: str | Path) -> Motion:
     """Read and validate a motion file; every problem is a one-line :class:`InputError`."""
-    import yaml
-
-    from .cell import _StrictLoader, _yaml_error
+    from .cell import read_yaml_file
 
     src = str(path)
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{src}: motion file not found")
-    if p.is_dir():
-        raise InputError(f"{src}: is a directory, expected a motion YAML file")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(f"{src}: not UTF-8 text (byte {e.start})") from None
-    except OSError as e:
-        raise InputError(f"{src}: cannot read motion file: {e.strerror or e}") from None
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
-    except yaml.YAMLError as e:
-        raise _yaml_error(src, e) from None
-    except RecursionError:
-        raise InputError(f"{src}: YAML error: nested too deeply") from None
-    except ValueError as e:  # e.g. an integer literal longer than Python's digit limit
-        raise InputError(" ".join(f"{src}: YAML error: {e}".split())) from None
+    data = read_yaml_file(path, "motion file")
     return _parse(data, src)
