@@ -304,7 +304,7 @@ def test_prebuilt_map(tmp_path, cell, robots, tensile, tensile_result):
     assert place(cell, tensile, force_map=fm, top_k=1).feasible
     fm.close()
     # a map that does not cover the motion's start, or of another tool: one-line input errors
-    with pytest.raises(InputError, match=r"has no poses with z in \[0.95, 0.95\] m"):
+    with pytest.raises(InputError, match=r"has no poses with z in \[1.25, 1.25\] m"):
         place(cell, load_motion(MOTIONS / "bending.yaml"), force_map=path)
     import yaml
 

@@ -4,11 +4,11 @@
 name: bending_15kN
 description: Three-point bending of a beam on a 0.8 m support fixture, 15 kN push, 3 cm at 10 mm/min.
 start:
-  z_m: 0.95
+  z_m: 1.25            # ESTIMATE: support tops 0.90 m + beam depth 0.05 m + a 0.30 m punch held in the upper jaw; a start this high keeps the arm unfolded (at 0.95 m every placement folds link_2 to within 6 mm of link_4)
 fixture:
   name: three_point_supports
   footprint_m: [0.80, 0.30]    # supports 0.8 m apart along the load-frame x axis
-  height_m: 0.60      # ESTIMATE: support tops; + beam depth 0.05 m + a 0.30 m punch held in the upper jaw = start z 0.95 m
+  height_m: 0.90      # ESTIMATE: support tops on a pedestal (see start.z_m)
 specimen:
   material: steel
   length_m: 0.90

@@ -5,11 +5,11 @@
 name: tensile_25kN
 description: Steel tensile test of the CASP paper (section 5), 25 kN pull over about 10 cm at 5 mm/min.
 start:
-  z_m: 1.30              # paper section 5 (robot base frame): the TCP, i.e. the upper jaw's clamping point, so lower jaw top + specimen free length = 1.30 m (the end effector's own length is the tool's TCP offset, urdf/kr1000_titan)
+  z_m: 1.30              # paper section 5 (robot base frame): the TCP, i.e. the middle of the upper jaw's clamping faces (the end effector's own length is the tool's TCP offset, urdf/kr1000_titan)
 fixture:
   name: lower_clamping_jaw
   footprint_m: [0.30, 0.20]   # ESTIMATE: lower clamping jaw base plate (load-frame x, y)
-  height_m: 1.10              # ESTIMATE: top of the lower jaw on its pedestal above the field surface, so that jaw top (1.10 m) + specimen free length (0.20 m) = the start z of 1.30 m
+  height_m: 0.95              # ESTIMATE: top of the lower jaw on its pedestal above the field surface: start z 1.30 m - 0.15 m (the upper jaw reaches 0.15 m below the TCP, urdf/kr1000_titan/params.yaml wedge_grip) - specimen free length 0.20 m
 specimen:
   material: steel
   length_m: 0.20              # ESTIMATE: free length between the jaws

@@ -5,11 +5,11 @@
 name: tensile_60kN
 description: A 60 kN tensile test; the KR 1000 titan peaks at about 35 kN pull (paper Figure 3), so no placement exists and casp place answers with suggestions.
 start:
-  z_m: 1.30              # as tensile_25kN.yaml: the TCP (upper jaw's clamping point) = lower jaw top + specimen free length
+  z_m: 1.30              # as tensile_25kN.yaml: the TCP, the middle of the upper jaw's clamping faces
 fixture:
   name: lower_clamping_jaw
   footprint_m: [0.30, 0.20]   # ESTIMATE: lower clamping jaw base plate (load-frame x, y)
-  height_m: 1.10              # ESTIMATE: as tensile_25kN.yaml, jaw top 1.10 m + specimen 0.20 m = start z 1.30 m
+  height_m: 0.95              # ESTIMATE: as tensile_25kN.yaml: 1.30 m - 0.15 m upper jaw below the TCP - 0.20 m free length
 specimen:
   material: steel
   length_m: 0.20              # ESTIMATE: free length between the jaws
