@@ -298,9 +298,11 @@ def cmd_place(args) -> int:
     prefer = parse_numbers(args.prefer, 2, "--prefer", " (X,Y [m], cell frame)") if args.prefer else None
     step = parse_numbers(args.step, 1, "--step", " [m]")[0] if args.step is not None else 0.001
     safety = parse_numbers(args.safety, 1, "--safety", "")[0] if args.safety is not None else 1.0
+    margin = parse_numbers(args.margin, 1, "--margin", " [m]")[0] if args.margin is not None else 0.02
     res = place(
         cell, motion, robots=args.robot or None, force_map=args.map, top_k=args.top, step=step, safety=safety,
         snap=args.snap, rank="nearest" if prefer else "margin", prefer_xy=prefer, fallbacks=not args.no_fallbacks,
+        collision=not args.no_collision, margin=margin,
     )
     if args.json:
         print(json.dumps(res.to_json(), indent=1))
@@ -620,6 +622,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--snap", action="store_true", help="only start points above the field's slot crossings")
     s.add_argument("--prefer", default=None, help="rank by distance to X,Y [m] on the field (cell frame), feasible first")
     s.add_argument("--no-fallbacks", action="store_true", help="do not search suggestions when nothing is feasible")
+    s.add_argument("--no-collision", action="store_true", help="rank by force margin only: no collision check of start and load path")
+    s.add_argument("--margin", default=None, help="collision clearance [m] (default 0.02)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_place)
 

@@ -34,11 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InfeasibleError, InputError
+from .fixture_world import SPECIMEN_DIAMETER  # noqa: F401 (re-exported: the dry run's default diameter)
 from .poses import matrix_to_abc, pose_dict
 
 DEFAULT_PROGRAM = "casp_dryrun"
 OUTPUT_FILES = ("placement.json", "trajectory.csv", "trajectory.json", "preview.html", "heatmap.png", "report.md")
-SPECIMEN_DIAMETER = 0.02  # [m] when the motion gives none
 
 
 @dataclass
@@ -411,33 +411,15 @@ def _placement_numbers(cand, pr) -> dict:
 def _attempt(cell, motion, robots, cand, comps, opt, progress):
     """Collision world, start and load-path clearance, load timing and planning for one
     placement candidate: a dict of the pieces, or the reason (str) it cannot be used."""
-    from .collision import CollisionWorld
     from .errors import PlanningError
+    from .fixture_world import fixture_world
     from .planning import plan_joint_path
     from .timing import TimingLimits, time_motion
 
     robot = robots[cand.robot]
     lim = TimingLimits.for_robot(robot, velocity_scale=opt.velocity_scale, period=opt.period)
-    f = cell.field
-    fx, fy = cand.fixture_point
-    lx, ly = motion.fixture.footprint
-    h = motion.fixture.height
-    fixture = ((float(fx), float(fy), f.surface_z + h / 2), (float(lx), float(ly), float(h)), float(cand.fixture_yaw))
-    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
-    p_top = [float(v) for v in cand.T_cell_start[:3, 3]]
-    p_bot = [float(fx), float(fy), f.surface_z + h]
-    specimen = (p_bot, p_top, diam / 2)
-    allowed = f"{cand.robot}/{robot.tool_link}"
-    world = CollisionWorld.from_cell(
-        cell, robots, fixtures=[fixture], specimens=[(np.array(p_bot), np.array(p_top), diam / 2)],
-        margin=opt.margin, allowed=[(allowed, "specimen_0")],
-    )
-    collision = {
-        "margin_m": opt.margin,
-        "fixture": {"center": list(fixture[0]), "size": list(fixture[1]), "yaw_deg": math.degrees(fixture[2])},
-        "specimen": {"p0": p_bot, "p1": p_top, "diameter_m": diam},
-        "allowed": [f"{allowed} - specimen_0"],
-    }
+    fw = fixture_world(cell, robots, motion, cand, margin=opt.margin)
+    world, fixture, specimen, collision = fw.world, fw.fixture, fw.specimen, fw.info
     rep = world.check(cand.robot, cand.q_start)
     if not rep.ok:
         return f"the start configuration is closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in rep.pairs)}"

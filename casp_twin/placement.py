@@ -151,7 +151,9 @@ class Suggestion:
 
     ``strategy``: 'height', 'rotate_z', 'orientation' or 'reduce_load'; ``change``: in words;
     ``z`` [m] and ``abc_deg`` (load path 0's orientation) of the changed motion; ``candidate``
-    (None for 'reduce_load'); ``min_margin`` of the changed motion; ``feasible``."""
+    (None for 'reduce_load'); ``min_margin`` of the changed motion; ``feasible`` (for the
+    loads); ``collision``: why its placement collides in the fixture world, or '' (not
+    checked, or collision-free)."""
 
     strategy: str
     change: str
@@ -161,6 +163,7 @@ class Suggestion:
     feasible: bool
     candidate: Candidate | None = None
     load_scale: float | None = None
+    collision: str = ""
 
     def to_json(self) -> dict:
         out = {
@@ -173,6 +176,8 @@ class Suggestion:
         }
         if self.load_scale is not None:
             out["load_scale"] = float(self.load_scale)
+        if self.collision:
+            out["collision"] = self.collision
         if self.candidate is not None:
             c = self.candidate
             out.update(
@@ -190,7 +195,9 @@ class Suggestion:
 class PlacementResult:
     """The answer of :func:`place`: ``feasible``, ``best`` (a :class:`Candidate` or None),
     ``alternatives`` (the next feasible ones, ranked), ``suggestions`` (when infeasible),
-    ``closest`` (the best infeasible candidate, for the report), ``stats`` (counts, timings)."""
+    ``closest`` (the best infeasible candidate, for the report), ``stats`` (counts, timings),
+    ``collision`` (None when not checked; else ``checked``, ``rejected`` counts, ``margin_m`` and
+    ``reasons``: the rejected placements, best first, each with its closest pair and distance)."""
 
     motion: str
     feasible: bool
@@ -203,6 +210,7 @@ class PlacementResult:
     angle_step_deg: float = 0.5
     stats: dict = field(default_factory=dict)
     message: str = ""
+    collision: dict | None = None
 
     def to_json(self) -> dict:
         out: dict[str, Any] = {"motion": self.motion, "feasible": self.feasible, "safety": self.safety, "step": self.step}
@@ -220,6 +228,8 @@ class PlacementResult:
             if self.closest is not None:
                 out["closest"] = self.closest.to_json(with_path=False)
         out["message"] = self.message
+        if self.collision is not None:
+            out["collision_rejected"] = self.collision
         out["stats"] = self.stats
         return out
 
@@ -859,6 +869,8 @@ def place(
     height_step: float = 0.05,
     max_screen: int = 400,
     min_separation: float = 0.05,
+    collision: bool = True,
+    margin: float = 0.02,
 ) -> PlacementResult:
     """Find and rank placements of ``motion`` in ``cell``; suggestions when none is feasible.
 
@@ -875,6 +887,11 @@ def place(
         rank: 'margin' (largest minimum margin first) or 'nearest' (to ``prefer_xy``, cell
             frame [m], feasible first).
         fallbacks: search the paper's fallbacks when nothing is feasible.
+        collision: drop placements whose start configuration or any load-path step comes
+            closer than ``margin`` [m] to the cell, the parked robots, the fixture or the
+            specimen (:func:`casp_twin.fixture_world.fixture_world`, the dry run's scene), walking
+            the ranked force-feasible placements until ``top_k`` collision-free ones are found;
+            the rejected ones are in ``result.collision``. Suggestions get a ``collision`` note.
     """
     t0 = time.perf_counter()
     if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
@@ -894,6 +911,12 @@ def place(
         if prefer_xy is None:
             raise InputError("rank 'nearest' needs prefer_xy = (x, y) on the field [m, cell frame]")
         prefer_xy = tuple(_check_pos("prefer_xy", v, gt0=False) for v in prefer_xy)
+    try:
+        margin = float(margin)
+    except (TypeError, ValueError):
+        raise InputError(f"margin [m] must be a number, got {margin!r}") from None
+    if not (math.isfinite(margin) and margin >= 0):
+        raise InputError(f"margin [m] must be a finite number >= 0, got {margin!r}")
     rctx = _robot_ctx(cell, robots)
     stats: dict = {}
     search = _Search(
@@ -910,6 +933,15 @@ def place(
             fm.close()
     stats["search_s"] = time.perf_counter() - t0
     feasible = [c for c in cands if c.feasible]
+    coll = None
+    if collision:
+        t1 = time.perf_counter()
+        n_force = len(feasible)
+        feasible, coll = _collision_filter(cell, motion, feasible, top_k, margin)
+        stats["collision_s"] = time.perf_counter() - t1
+        all_collide = n_force > 0 and not feasible
+    else:
+        all_collide = False
     best = feasible[0] if feasible else None
     closest = None if feasible else (cands[0] if cands else None)
     suggestions: list[Suggestion] = []
@@ -917,11 +949,22 @@ def place(
         t1 = time.perf_counter()
         bm = closest.min_margin if closest is not None else 0.0
         suggestions = _fallbacks(search, sched, bm, closest, n_suggest, height_range, height_step)
+        if all_collide:  # the loads are carried: a smaller load fixes nothing
+            suggestions = [sg for sg in suggestions if sg.strategy != "reduce_load"]
+        if collision:
+            suggestions = _note_collisions(cell, motion, suggestions, margin)
         stats["fallbacks_s"] = time.perf_counter() - t1
     stats["total_s"] = time.perf_counter() - t0
     stats["path_steps"] = sched.n + 1
     if best is not None:
         msg = f"feasible: {best.robot}, branch {best.branch}, min margin {best.min_margin:.3f} (A{best.limiting_joint}) along {sched.n + 1} steps"
+        if coll is not None:
+            msg += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+    elif all_collide:
+        msg = (
+            f"infeasible: all {coll['checked']} placements that carry the loads collide (clearance {margin:g} m); "
+            f"the best ({closest.robot}, {closest.branch}): {coll['reasons'][0]['reason']}"
+        )
     elif closest is not None:
         why = closest.failure or f"min margin {closest.min_margin:.3f} < safety {safety:g}"
         msg = f"infeasible: no placement over the field carries the motion; the closest ({closest.robot}, {closest.branch}) fails: {why}"
@@ -939,7 +982,64 @@ def place(
         angle_step_deg=float(angle_step_deg),
         stats=stats,
         message=msg,
+        collision=coll,
     )
+
+
+def _collision_reason(hit: dict, margin: float) -> str:
+    where = "the start configuration" if hit["step"] == 0 else f"load-path step {hit['step']}"
+    d = hit["distance_m"]
+    a, b = hit["closest"] or hit["pairs"][0]
+    dist = "overlapping" if d < 0 else f"{1000 * d:.1f} mm apart"
+    return f"{where} comes closer than {margin:g} m: {a}-{b} {dist}"
+
+
+def _collision_hit(cell, motion, robots: dict, cand: Candidate, margin: float) -> dict | None:
+    """The first step of ``cand`` (start, then every load-path step) closer than ``margin``
+    in its fixture world, or None."""
+    from .fixture_world import fixture_world, path_collision
+
+    fw = fixture_world(cell, robots, motion, cand, margin=margin)
+    Q = [s.q for s in cand.path] if cand.path else [cand.q_start]
+    return path_collision(fw, cand.robot, Q)
+
+
+def _collision_filter(cell, motion, feasible: list[Candidate], top_k: int, margin: float):
+    """Walk the ranked force-feasible candidates; keep the first ``top_k`` collision-free."""
+    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
+    keep: list[Candidate] = []
+    reasons = []
+    checked = 0
+    for c in feasible:
+        if len(keep) >= top_k:
+            break
+        checked += 1
+        hit = _collision_hit(cell, motion, robots, c, margin)
+        if hit is None:
+            keep.append(c)
+            continue
+        reasons.append({
+            "robot": c.robot, "branch": c.branch, "min_margin": _fin(c.min_margin),
+            "start_xyz_base": [float(v) for v in c.T_base_start[:3, 3]], "fixture_point": [float(v) for v in c.fixture_point],
+            "step": hit["step"], "closest": list(hit["closest"]) if hit["closest"] else None, "distance_m": hit["distance_m"],
+            "pairs": [list(p) for p in hit["pairs"]], "reason": _collision_reason(hit, margin),
+        })
+    return keep, {"margin_m": margin, "checked": checked, "rejected": len(reasons), "reasons": reasons}
+
+
+def _note_collisions(cell, motion, suggestions: list[Suggestion], margin: float) -> list[Suggestion]:
+    """Suggestions whose placement collides get a ``collision`` note (feasibility unchanged)."""
+    from dataclasses import replace
+
+    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
+    out = []
+    for sg in suggestions:
+        if sg.candidate is not None and sg.strategy != "reduce_load" and sg.candidate.path:
+            hit = _collision_hit(cell, motion, robots, sg.candidate, margin)
+            if hit is not None:
+                sg = replace(sg, collision=_collision_reason(hit, margin))
+        out.append(sg)
+    return out
 
 
 def evaluate_start(cell, motion, robot: str, xyz_base, step: float = 0.001, safety: float = 1.0, max_joint_step_deg: float = 5.0, angle_step_deg: float = 0.5) -> list[Candidate]:
@@ -1008,7 +1108,15 @@ def format_report(res: PlacementResult, cell=None) -> str:
                 if sg.candidate is not None and sg.strategy != "reduce_load":
                     c = sg.candidate
                     where = f"; {c.robot} at fixture ({c.fixture_point[0]:.3f}, {c.fixture_point[1]:.3f}) m, {c.branch}"
-                lines.append(f"  {i + 1}. [{sg.strategy}] {sg.change}: margin {sg.min_margin:.3f}, {ok}{where}")
+                coll = f"; but it collides: {sg.collision}" if sg.collision else ""
+                lines.append(f"  {i + 1}. [{sg.strategy}] {sg.change}: margin {sg.min_margin:.3f}, {ok}{where}{coll}")
+    cr = res.collision
+    if cr is None:
+        lines.append("  collisions not checked (--no-collision)")
+    else:
+        lines.append(f"  collisions (clearance {cr['margin_m']:g} m): {cr['rejected']} of {cr['checked']} checked placements rejected")
+        for r in cr["reasons"][:3]:
+            lines.append(f"    rejected {r['robot']} {r['branch']} at fixture ({r['fixture_point'][0]:.3f}, {r['fixture_point'][1]:.3f}) m: {r['reason']}")
     st = res.stats
     lines.append(f"  searched {st.get('start_configs', 0)} start configurations, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
     return "\n".join(lines)

@@ -365,3 +365,102 @@ def test_cli_place_table_and_exit_codes(capsys, tmp_path):
     assert rc == 2 and "load_paths[0].velocity must use a velocity unit" in err and "Traceback" not in err
     rc = main(["place", "--cell", str(BUNDLED_CELL), "--motion", str(MOTIONS / "tensile_25kN.yaml"), "--safety", "x"])
     assert rc == 2
+
+
+# --------------------------------------------------------------------------- collisions
+
+
+def _hand_world(cell, robots, motion, c, margin=0.02):
+    """The fixture world rebuilt by hand from the motion and the candidate (not fixture_world)."""
+    from casp_twin.collision import CollisionWorld
+
+    fx, fy = c.fixture_point
+    h = motion.fixture.height
+    top = cell.field.surface_z + h
+    box = ((fx, fy, cell.field.surface_z + h / 2), (*motion.fixture.footprint, h), c.fixture_yaw)
+    d = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else 0.02
+    cyl = (np.array([fx, fy, top]), np.asarray(c.T_cell_start[:3, 3], dtype=float), d / 2)
+    tool = f"{c.robot}/{robots[c.robot].tool_link}"
+    w = CollisionWorld.from_cell(cell, robots, fixtures=[box], specimens=[cyl], margin=margin, allowed=[(tool, "specimen_0")])
+    return w, box, cyl
+
+
+def test_case_study_unchanged_and_collision_free(cell, robots, tensile, tensile_result):
+    from casp_twin.twin import FIELD, Twin
+
+    res = tensile_result
+    off = place(cell, tensile, collision=False)
+    assert res.best.min_margin == pytest.approx(1.354, abs=5e-4)
+    np.testing.assert_allclose(res.best.T_base_start, off.best.T_base_start)
+    assert res.best.robot == off.best.robot and res.best.branch == off.best.branch
+    assert [c.fixture_point for c in res.alternatives] == [c.fixture_point for c in off.alternatives]
+    assert off.collision is None and "collision_rejected" not in off.to_json()
+    assert res.collision["rejected"] == 0 and res.to_json()["collision_rejected"]["checked"] >= 1
+    b = res.best
+    w, box, cyl = _hand_world(cell, robots, tensile, b)
+    for s in b.path:
+        assert w.check(b.robot, s.q).ok
+    with Twin() as tw:
+        tw.load_cell(cell, robots)
+        fix = tw.add_box("fixture", *box)
+        spec = tw.add_cylinder("specimen", cyl[0], cyl[1], cyl[2])
+        jaw = {"tool", "tcp", "flange", "link_6"}
+        others = [n for n in robots if n != b.robot]
+        for s in b.path[::10] + (b.path[-1],):
+            tw.set_q(b.robot, s.q)
+            for o in others + [FIELD, fix]:
+                assert not tw.closest_points(b.robot, o, 0.02 - 1e-3), o
+            assert all(c.link_a in jaw for c in tw.closest_points(b.robot, spec, 0.02 - 1e-3))
+
+
+@pytest.mark.parametrize("fixture_h", [None, 0.60])
+def test_bending_low_start_collisions(tmp_path, cell, robots, fixture_h):
+    """Start z 0.95 m: with the 0.90 m fixture the jaw meets it; on a 0.60 m fixture the arm
+    folds link_2 onto link_4. Either a verified collision-free placement or an infeasible
+    result naming the collision; collision=False gives today's force-only answer."""
+    txt = (MOTIONS / "bending.yaml").read_text().replace("z_m: 1.25", "z_m: 0.95")
+    if fixture_h is not None:
+        txt = txt.replace("height_m: 0.90", f"height_m: {fixture_h}")
+    f = tmp_path / "bending_low.yaml"
+    f.write_text(txt)
+    m = load_motion(f)
+    assert m.start_z == pytest.approx(0.95)
+    off = place(cell, m, top_k=2, fallbacks=False, collision=False)
+    assert off.feasible and off.collision is None
+    res = place(cell, m, top_k=2, fallbacks=fixture_h is None)
+    cr = res.collision
+    assert cr["checked"] >= 1 and cr["rejected"] == len(cr["reasons"])
+    for c in [off.best] + off.alternatives:  # the force-only answers that were rejected really collide
+        r = next((r for r in cr["reasons"] if np.allclose(c.T_base_start[:3, 3], r["start_xyz_base"]) and r["branch"] == c.branch), None)
+        if r is not None:
+            w, *_ = _hand_world(cell, robots, m, c)
+            assert not w.check(c.robot, c.path[r["step"]].q).ok
+    if res.feasible:
+        for c in [res.best] + res.alternatives:
+            w, *_ = _hand_world(cell, robots, m, c)
+            assert all(w.check(c.robot, s.q).ok for s in c.path)
+    else:
+        assert cr["rejected"] == cr["checked"] > 0
+        assert "collide" in res.message and res.best is None
+        first = cr["reasons"][0]
+        assert first["reason"] in res.message
+        want = "fixture_0" if fixture_h is None else "link_4"
+        assert want in " ".join(first["closest"])
+        if fixture_h is None:
+            assert res.suggestions and all(s.strategy != "reduce_load" for s in res.suggestions)
+        j = res.to_json()
+        assert j["feasible"] is False and j["collision_rejected"]["rejected"] == cr["rejected"]
+        # the force-only best placement is the first one rejected
+        np.testing.assert_allclose(off.best.T_base_start[:3, 3], first["start_xyz_base"])
+
+
+def test_cli_place_collision_options(capsys):
+    rc = main(["place", "--cell", str(BUNDLED_CELL), "--motion", str(MOTIONS / "tensile_25kN.yaml"), "--top", "1", "--margin", "0.02"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "0 of 1 checked placements rejected" in out
+    rc = main(["place", "--cell", str(BUNDLED_CELL), "--motion", str(MOTIONS / "tensile_25kN.yaml"), "--top", "1", "--no-collision", "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert rc == 0 and "collision_rejected" not in j and j["min_margin"] == pytest.approx(1.354, abs=5e-4)
+    rc = main(["place", "--cell", str(BUNDLED_CELL), "--motion", str(MOTIONS / "tensile_25kN.yaml"), "--margin", "-1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "margin" in err and "Traceback" not in err
