@@ -241,7 +241,7 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     robots_arg = [opt.robot] if opt.robot else None
     if opt.robot:
         cell.robot(opt.robot)  # InputError listing the valid names
-    pr = place(cell, motion, robots=robots_arg)
+    pr = place(cell, motion, robots=robots_arg, margin=opt.margin)
     res.placement = pr
     (out / "placement.json").write_text(json.dumps(pr.to_json(), indent=1))
     res.files["placement.json"] = out / "placement.json"
