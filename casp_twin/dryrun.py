@@ -139,38 +139,14 @@ def _component(required) -> str:
 def write_heatmap(path, robot, cand, cell, step: float = 0.02) -> dict:
     """The capacity slice at the start height and orientation (the placement's branch, the
     dominant component of the required wrench) with the start point marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from .heatmap import render_heatmap
     from .slices import compute_slice
 
     comp = _component(cand.path[0].required) if cand.path else "fz+"
     abc = tuple(float(v) for v in matrix_to_abc(cand.T_base_start[:3, :3]))
     sl = compute_slice(robot, cand.z, abc, comp, step=step, branches=(cand.branch,))
-    # render_heatmap saves and closes its figure; keep it open to add the start point
-    # (heatmap.py has no marker argument), then save again
-    captured = []
-    real_close = plt.close
-    plt.close = lambda fig=None: captured.append(fig)
-    try:
-        render_heatmap(sl, robot, path, cell=cell, robot_name=cand.robot)
-    finally:
-        plt.close = real_close
     x, y = (float(v) for v in cand.T_base_start[:2, 3])
-    for fig in captured:
-        if fig is None or not hasattr(fig, "axes"):
-            continue
-        for ax in fig.axes[:2]:
-            old = ax.get_legend()
-            handles = list(getattr(old, "legend_handles", None) or getattr(old, "legendHandles", [])) if old else []
-            labels = [t.get_text() for t in old.get_texts()] if old else []
-            (mk,) = ax.plot([x], [y], marker="X", ms=13, mew=1.5, color="cyan", mec="black", ls="none")
-            ax.legend(handles + [mk], labels + [f"start ({x:.2f}, {y:.2f}) m"], loc="lower left", fontsize=8, framealpha=0.8)
-        fig.savefig(path, dpi=110)
-        real_close(fig)
+    render_heatmap(sl, robot, path, cell=cell, robot_name=cand.robot, marks=[(x, y, f"start ({x:.2f}, {y:.2f}) m")])
     iy = int(np.argmin(np.abs(sl.y - y)))
     ix = int(np.argmin(np.abs(sl.x - x)))
     return {"component": comp, "step_m": step, "branch": cand.branch, "value_at_start": float(sl.value[iy, ix]), "peak": sl.peak()[0]}

@@ -360,7 +360,7 @@ def _field_outline(cell, robot_name) -> np.ndarray:
 
 
 def render_heatmap(
-    sl: Slice, robot, out_png, cell=None, robot_name=None, frame: str = "base", dpi: int = 110
+    sl: Slice, robot, out_png, cell=None, robot_name=None, frame: str = "base", dpi: int = 110, marks=()
 ):
     """Draw ``sl`` like the paper's Figure 3 and save it as a PNG.
 
@@ -368,7 +368,8 @@ def render_heatmap(
     the peak in yellow), x, y in m in the robot base frame, the base, the reach circle and,
     with ``cell`` (and ``robot_name``, default the cell's first robot), the clamping-field
     outline. Right: the joint that limits the capacity. ``frame`` says in which frame the
-    slice's component is expressed (for the labels only).
+    slice's component is expressed (for the labels only). ``marks``: extra points to draw on
+    both panels, ``(x, y, label)`` in the robot base frame [m] (e.g. a placement's start).
     """
     import matplotlib
 
@@ -460,6 +461,8 @@ def render_heatmap(
             ls="none",
             label=f"peak {peak / 1e3:.1f} {unit}",
         )
+        for mx, my, mlabel in marks:
+            a.plot([float(mx)], [float(my)], marker="X", ms=13, mew=1.5, color="cyan", mec="black", ls="none", label=str(mlabel))
         a.set_xlabel("x [m] (robot base frame)")
         a.set_ylabel("y [m] (robot base frame)")
         a.set_aspect("equal")
