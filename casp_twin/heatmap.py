@@ -32,7 +32,7 @@ from .cell import (
 from .errors import InputError
 from .ik import LABELS
 from .poses import pose_matrix
-from .slices import Slice
+from .slices import Slice, compute_slice
 from .statics import COMPONENTS
 
 __all__ = [
@@ -247,78 +247,18 @@ def compute_slice_direction(
     step: float = 0.01,
     extent: float | None = None,
     branches: tuple[str, ...] | None = None,
-    chunk: int = 65536,
+    chunk: int = 8192,
     component: str = "dir",
 ) -> Slice:
-    """Capacity along an arbitrary unit wrench ``direction6`` (base axes, at the TCP) over a
-    square grid; as :func:`casp_twin.slices.compute_slice`, the best IK branch per point.
-
-    The capacity along d is the margin of the unit wrench d (``robot.wrench_margin``): the
-    largest s with s*d feasible. ``component`` only labels the returned slice.
+    """Capacity along an arbitrary wrench direction ``direction6`` (base axes, at the TCP)
+    over a square grid: :func:`casp_twin.slices.compute_slice` with ``direction=``, the best
+    IK branch per point. The capacity along d is the largest s with s*d feasible (the margin
+    of the unit wrench d). ``component`` only labels the returned slice.
     """
-    d = np.asarray(direction6, dtype=float).reshape(-1)
-    if d.shape != (6,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0:
-        raise InputError(f"direction6 must be 6 finite numbers, not all 0, got {d.tolist()}")
-    d = d / np.linalg.norm(d)
-    if not (np.isfinite(step) and step > 0):
-        raise InputError(f"step must be > 0 m, got {step}")
     if extent is None:
         extent = slice_extent(robot, abc_deg, "reach", step)
-    n = int(np.floor(extent / step + 1e-9))
-    xs = np.arange(-n, n + 1) * step
-    ys = xs.copy()
-    X, Y = np.meshgrid(xs, ys)
-    P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))])
-    allowed = np.ones(8, dtype=bool)
-    if branches:
-        bad = [b for b in branches if b not in LABELS]
-        if bad:
-            raise InputError(
-                f"branch {bad[0]!r} is not a branch label; labels are: {', '.join(LABELS)}"
-            )
-        allowed = np.array([lab in branches for lab in LABELS])
-    val = np.zeros(P.shape[0])
-    br = np.full(P.shape[0], -1)
-    lim = np.full(P.shape[0], -1)
-    qbest = np.full((P.shape[0], 6), np.nan)
-    R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
-    for s in range(0, P.shape[0], chunk):
-        e = min(s + chunk, P.shape[0])
-        T = np.tile(np.eye(4), (e - s, 1, 1))
-        T[:, :3, :3] = R
-        T[:, :3, 3] = P[s:e]
-        qs, ok = robot.ik_batch(T)
-        ok &= allowed[None, :]
-        if not ok.any():
-            continue
-        m, j, _ = robot.wrench_margin(qs[ok], d, check=False)
-        v = np.full(ok.shape, -1.0)
-        v[ok] = np.where(np.isfinite(m), m, 0.0)
-        lj = np.full(ok.shape, -1)
-        lj[ok] = j
-        b = np.argmax(v, axis=1)
-        rows = np.arange(e - s)
-        best = v[rows, b]
-        reach = best >= 0
-        val[s:e] = np.where(reach, np.maximum(best, 0.0), 0.0)
-        br[s:e] = np.where(reach, b, -1)
-        lim[s:e] = np.where(reach, lj[rows, b], -1)
-        qbest[s:e][reach] = qs[rows, b][reach]
-    shape = X.shape
-    return Slice(
-        float(z),
-        tuple(float(a) for a in abc_deg),
-        component,
-        xs,
-        ys,
-        val.reshape(shape),
-        br.reshape(shape),
-        lim.reshape(shape),
-        qbest.reshape(shape + (6,)),
-    )
-
-
-# --------------------------------------------------------------------------- output
+    return compute_slice(robot, z, abc_deg, component, step=step, extent=extent, branches=branches,
+                         chunk=chunk, direction=direction6)
 
 
 def write_csv(sl: Slice, path: str | Path) -> None:

@@ -162,12 +162,7 @@ def fk_jacobian_gravity(kp: KinParams, q: np.ndarray, g_vec: np.ndarray, need_fk
     J = np.empty((q.shape[0], 6, 6))
     J[:, :3, :] = np.cross(z, p_tcp[:, None, :] - p).transpose(0, 2, 1)
     J[:, 3:, :] = z.transpose(0, 2, 1)
-    # mass-weighted COMs of each body in the base frame, summed from the tip down
-    mc = np.einsum("njab,jb->nja", R, kp.mcom) + kp.mass[None, :, None] * p
-    C = np.cumsum(mc[:, ::-1], axis=1)[:, ::-1]
-    M = np.cumsum(kp.mass[::-1])[::-1]
-    lever = C - M[None, :, None] * p
-    tau_g = -np.einsum("njk,k->nj", np.cross(z, lever), g_vec)
+    tau_g = gravity_from_frames(kp, z, p, R, g_vec)
     T = None
     if need_fk:
         T = np.zeros((q.shape[0], 4, 4))
@@ -175,6 +170,16 @@ def fk_jacobian_gravity(kp: KinParams, q: np.ndarray, g_vec: np.ndarray, need_fk
         T[:, :3, 3] = p_tcp
         T[:, 3, 3] = 1.0
     return T, J, tau_g
+
+
+def gravity_from_frames(kp: KinParams, z: np.ndarray, p: np.ndarray, R: np.ndarray, g_vec) -> np.ndarray:
+    """Holding torques ``(N, 6)`` [N*m] from the joint frames of :func:`joint_frames`."""
+    # mass-weighted COMs of each body in the base frame, summed from the tip down
+    mc = np.einsum("njab,jb->nja", R, kp.mcom) + kp.mass[None, :, None] * p
+    C = np.cumsum(mc[:, ::-1], axis=1)[:, ::-1]
+    M = np.cumsum(kp.mass[::-1])[::-1]
+    lever = C - M[None, :, None] * p
+    return -np.einsum("njk,k->nj", np.cross(z, lever), np.asarray(g_vec, dtype=float))
 
 
 def jacobian(kp: KinParams, q: np.ndarray) -> np.ndarray:

@@ -91,30 +91,34 @@ def reach_prefilter(robot, T: np.ndarray, slack: float = 1e-3) -> np.ndarray:
     return ok & (rho2 >= -slack * slack)
 
 
-def _component_capacity(robot, q: np.ndarray, k: int):
-    """Capacity of component ``k`` alone, unmasked by the condition number.
+def _component_capacity(robot, q: np.ndarray, k):
+    """Capacity of component ``k`` alone (an index into ``COMPONENTS``, or a (6,) unit wrench
+    direction in base axes), unmasked by the condition number.
 
     Returns (cap (N,), limiting (N,), z (N, 6, 3), d (N, 6, 3)); z, d give the Jacobian
-    (:func:`_jacobian`) of the configurations whose condition number is needed. Same
-    floating-point operations as :func:`casp_twin.kinematics.fk_jacobian_gravity` and
-    :func:`casp_twin.statics.axis_capacity`, restricted to one row of J.
+    (:func:`_jacobian`) of the configurations whose condition number is needed. For an axis
+    component the same floating-point operations as
+    :func:`casp_twin.kinematics.fk_jacobian_gravity` and
+    :func:`casp_twin.statics.axis_capacity`, restricted to one row of J; for a direction the
+    row is ``J^T d``.
     """
     kp = robot.kin
     z, p, R = _kin.joint_frames(kp, q)
     p_tcp = p[:, 5] + R[:, 5] @ kp.p_tcp
     d = p_tcp[:, None, :] - p
-    k6 = k % 6
-    if k6 < 3:  # one component of np.cross(z, d): the same products and difference
-        a, b = ((1, 2), (2, 0), (0, 1))[k6]
-        row = z[..., a] * d[..., b] - z[..., b] * d[..., a]
+    if np.ndim(k) == 0:
+        k6 = k % 6
+        if k6 < 3:  # one component of np.cross(z, d): the same products and difference
+            a, b = ((1, 2), (2, 0), (0, 1))[k6]
+            row = z[..., a] * d[..., b] - z[..., b] * d[..., a]
+        else:
+            row = z[..., k6 - 3]
+        positive = k < 6
     else:
-        row = z[..., k6 - 3]
-    g_vec = np.asarray(robot.gravity)
-    mc = np.einsum("njab,jb->nja", R, kp.mcom) + kp.mass[None, :, None] * p
-    C = np.cumsum(mc[:, ::-1], axis=1)[:, ::-1]
-    M = np.cumsum(kp.mass[::-1])[::-1]
-    lever = C - M[None, :, None] * p
-    g = -np.einsum("njk,k->nj", np.cross(z, lever), g_vec)
+        w = np.asarray(k, dtype=float)
+        row = np.cross(z, d) @ w[:3] + z @ w[3:]
+        positive = True
+    g = _kin.gravity_from_frames(kp, z, p, R, robot.gravity)
     if robot.counterbalance is not None:
         g = g + robot.counterbalance.torque_offset(q)
     up = robot.tau_max - g
@@ -126,7 +130,7 @@ def _component_capacity(robot, q: np.ndarray, k: int):
         inv = 1.0 / row
     A = upc * inv
     B = loc * inv
-    r = np.maximum(A, B) if k < 6 else -np.minimum(A, B)
+    r = np.maximum(A, B) if positive else -np.minimum(A, B)
     lim = np.argmin(r, axis=-1)
     cap = np.take_along_axis(r, lim[:, None], axis=-1)[:, 0]
     cap = np.where(gravity_ok, cap, 0.0)
@@ -230,6 +234,7 @@ def compute_slice(
     chunk: int = 8192,
     workers: int | None = None,
     into=None,
+    direction=None,
 ) -> Slice:
     """Capacity of ``component`` over a square grid of half-width ``extent`` around the base.
 
@@ -243,9 +248,19 @@ def compute_slice(
         into: optional path of a force map (``.sqlite``) to write the slice into: every
             branch of every grid point with all 12 capacities (see
             :func:`casp_twin.forcemap.build_slice_map`); the returned slice is the same.
+        direction: instead of an axis component, the capacity along this (6,) wrench
+            direction in base axes (normalised here; e.g. a tool-frame axis turned into the
+            base frame); ``component`` then only labels the slice.
     """
-    if component not in COMPONENTS:
+    if direction is None and component not in COMPONENTS:
         raise InputError(f"component must be one of {' '.join(COMPONENTS)}, got {component!r}")
+    if direction is not None:
+        dvec = np.asarray(direction, dtype=float).reshape(-1)
+        if dvec.shape != (6,) or not np.all(np.isfinite(dvec)) or not np.linalg.norm(dvec) > 0:
+            raise InputError(f"direction must be 6 finite numbers, not all 0, got {dvec.tolist()}")
+        dvec = dvec / np.linalg.norm(dvec)
+        if into is not None:
+            raise InputError("into= stores the 12 axis capacities; it cannot be combined with direction=")
     if not (np.isfinite(step) and step > 0):
         raise InputError(f"step must be > 0 m, got {step}")
     if extent is None:
@@ -257,7 +272,7 @@ def compute_slice(
     ys = xs.copy()
     X, Y = np.meshgrid(xs, ys)
     P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))])
-    k = COMPONENTS.index(component)
+    k = COMPONENTS.index(component) if direction is None else dvec
     R = pose_matrix(np.zeros(3), abc_deg)[:3, :3]
     if into is not None:
         from .forcemap import build_slice_map
