@@ -196,10 +196,8 @@ def cmd_map_heatmap(args) -> int:
     from .heatmap import (
         compute_slice_direction,
         load_slice_spec,
-        render_heatmap,
         slice_extent,
         tool_direction,
-        write_csv,
     )
     from .ik import LABELS
     from .poses import parse_numbers
@@ -263,21 +261,29 @@ def cmd_map_heatmap(args) -> int:
         d = tool_direction(component, abc)
         sl = compute_slice_direction(robot, z, abc, d, step=step, extent=extent, branches=branches, component=component)
     dt = time.perf_counter() - t0
-    peak, (px, py) = sl.peak()
-    unit, scale = ("kN*m", 1e3) if component.startswith("t") else ("kN", 1e3)
-    iy, ix = int(np.argmin(np.abs(sl.y - py))), int(np.argmin(np.abs(sl.x - px)))
-    lj = int(sl.limiting[iy, ix])
-    print(
+    head = (
         f"{robot.name}: z = {z:g} m, A, B, C = {abc[0]:g}, {abc[1]:g}, {abc[2]:g} deg, {component} ({args.frame} frame), "
         f"{sl.x.size} x {sl.y.size} points at {step:g} m in {dt:.1f} s"
     )
+    return _report_heatmap(sl, robot, args, head, cell, name, "on the slice")
+
+
+def _report_heatmap(sl, robot, args, head: str, cell, name, where: str) -> int:
+    """Print the slice's peak and draw the heatmap (and the CSV) of `casp map heatmap`."""
+    from .heatmap import render_heatmap, write_csv
+
+    peak, (px, py) = sl.peak()
+    unit = "kN*m" if sl.component.startswith("t") else "kN"
+    iy, ix = int(np.argmin(np.abs(sl.y - py))), int(np.argmin(np.abs(sl.x - px)))
+    lj = int(sl.limiting[iy, ix])
+    print(head)
     if peak > 0:
         print(
-            f"peak {peak / scale:.2f} {unit} at (x, y) = ({px:.3f}, {py:.3f}) m (base frame), "
+            f"peak {peak / 1e3:.2f} {unit} at (x, y) = ({px:.3f}, {py:.3f}) m (base frame), "
             f"branch {sl.branch_label(iy, ix)}, limited by {_ax(lj + 1 if lj >= 0 else None)}"
         )
     else:
-        print("peak 0: nothing reachable with this capacity on the slice")
+        print(f"peak 0: nothing reachable with this capacity {where}")
     render_heatmap(sl, robot, args.out, cell=cell, robot_name=name, frame=args.frame)
     print(f"wrote {args.out}")
     if args.csv:
@@ -326,7 +332,7 @@ def _map_heatmap_from_map(args, src: str) -> int:
     """`casp map heatmap MAP.sqlite`: a stored (z, A, B, C) plane of a prebuilt map."""
     from .cell import load_cell
     from .forcemap import ForceMap, slice_from_map
-    from .heatmap import render_heatmap, tool_direction, write_csv
+    from .heatmap import tool_direction
     from .ik import LABELS
     from .poses import parse_numbers
     from .statics import COMPONENTS
@@ -361,27 +367,11 @@ def _map_heatmap_from_map(args, src: str) -> int:
         cell_file = fm.meta.get("cell_file") or ""
         if cell_file and Path(cell_file).is_file() and fm.spec.get("cell"):
             cell, name = load_cell(cell_file), fm.spec["cell"].get("robot")
-    peak, (px, py) = sl.peak()
-    unit = "kN*m" if component.startswith("t") else "kN"
-    iy, ix = int(np.argmin(np.abs(sl.y - py))), int(np.argmin(np.abs(sl.x - px)))
-    lj = int(sl.limiting[iy, ix])
-    print(
+    head = (
         f"{src} ({robot.name}): z = {sl.z:g} m, A, B, C = {sl.abc_deg[0]:g}, {sl.abc_deg[1]:g}, {sl.abc_deg[2]:g} deg, "
         f"{component} ({args.frame} frame), {sl.x.size} x {sl.y.size} stored points"
     )
-    if peak > 0:
-        print(
-            f"peak {peak / 1e3:.2f} {unit} at (x, y) = ({px:.3f}, {py:.3f}) m (base frame), "
-            f"branch {sl.branch_label(iy, ix)}, limited by {_ax(lj + 1 if lj >= 0 else None)}"
-        )
-    else:
-        print("peak 0: nothing reachable with this capacity on the stored plane")
-    render_heatmap(sl, robot, args.out, cell=cell, robot_name=name, frame=args.frame)
-    print(f"wrote {args.out}")
-    if args.csv:
-        write_csv(sl, args.csv)
-        print(f"wrote {args.csv}")
-    return 0
+    return _report_heatmap(sl, robot, args, head, cell, name, "on the stored plane")
 
 
 def cmd_map_build(args) -> int:
