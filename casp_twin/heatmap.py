@@ -31,6 +31,7 @@ from .cell import (
 )
 from .errors import InputError
 from .ik import LABELS
+from .mapspec import _list, _positive, parse_branches, parse_cell_block, resolve_cell
 from .poses import pose_matrix
 from .slices import Slice, compute_slice
 from .statics import COMPONENTS
@@ -50,7 +51,6 @@ __all__ = [
 
 _SPEC_REQ = ("robot", "heights_m", "orientations_deg", "step_m", "workspace")
 _SPEC_OPT = ("cell", "component", "filters")
-_CELL_REQ, _CELL_OPT = ("file",), ("robot",)
 _FILTER_OPT = ("branches",)
 
 
@@ -75,42 +75,7 @@ class SliceSpec:
 
     def load_cell(self):
         """The cell and the name of its robot (``(None, None)`` without a cell)."""
-        if self.cell_file is None:
-            return None, None
-        from .cell import load_cell
-
-        cell = load_cell(self.cell_file)
-        c = _Ctx(self.source, "cell.robot")
-        name = self.cell_robot
-        if name is None:
-            if len(cell.robots) != 1:
-                raise c.fail(
-                    f"is required: the cell {self.cell_file} has robots {', '.join(cell.robot_names)}"
-                )
-            name = cell.robots[0].name
-        if name not in cell.robot_names:
-            raise c.fail(
-                f"must be a robot of {self.cell_file} ({', '.join(cell.robot_names)}), got {name!r}"
-            )
-        model = cell.robot(name).model
-        if model != self.robot:
-            raise c.fail(f"must be a {self.robot} (the spec's robot), got {name!r}, a {model}")
-        return cell, name
-
-
-def _positive(value, ctx: _Ctx, unit: str) -> float:
-    v = _number(value, ctx, unit)
-    if not v > 0:
-        raise ctx.fail(f"must be > 0 {unit}, got {_show(value)}")
-    return v
-
-
-def _list(value, ctx: _Ctx, what: str) -> list:
-    if not isinstance(value, (list, tuple)):
-        raise ctx.fail(f"must be a list of {what}, got {_show(value)} ({_type_name(value)})")
-    if not value:
-        raise ctx.fail(f"must list at least one of {what}, got an empty list")
-    return list(value)
+        return resolve_cell(self.source, self.cell_file, self.cell_robot, self.robot)
 
 
 def load_slice_spec(path: str | Path) -> SliceSpec:
@@ -161,28 +126,8 @@ def load_slice_spec(path: str | Path) -> SliceSpec:
     if d.get("filters") is not None:
         fc = root.key("filters")
         f = _mapping(d["filters"], fc, (), _FILTER_OPT)
-        b = f.get("branches", "all")
-        bc = fc.key("branches")
-        if b != "all":
-            items = _list(b, bc, "branch labels (or 'all')")
-            for i, lab in enumerate(items):
-                if lab not in LABELS:
-                    raise bc.index(i).fail(
-                        f"must be a branch label ({', '.join(LABELS)}), got {_show(lab)}"
-                    )
-            branches = tuple(items)
-
-    cell_file = cell_robot = None
-    if d.get("cell") is not None:
-        cc = root.key("cell")
-        c = _mapping(d["cell"], cc, _CELL_REQ, _CELL_OPT)
-        cell_file = p.parent / _string(c["file"], cc.key("file"))
-        if not cell_file.is_file():
-            raise cc.key("file").fail(
-                f"must name an existing cell file (relative to the spec), got {_show(c['file'])}"
-            )
-        if "robot" in c:
-            cell_robot = _string(c["robot"], cc.key("robot"), identifier=True)
+        branches = parse_branches(f.get("branches", "all"), fc.key("branches"))
+    cell_file, cell_robot = parse_cell_block(d.get("cell"), root.key("cell"), p.parent)
     return SliceSpec(
         src, robot, heights, orients, component, step, workspace, branches, cell_file, cell_robot
     )

@@ -159,23 +159,7 @@ class MapSpec:
 
     def load_cell(self):
         """The cell and the name of its robot (``(None, None)`` without a cell)."""
-        if self.cell_file is None:
-            return None, None
-        from .cell import load_cell
-
-        cell = load_cell(self.cell_file)
-        c = _Ctx(self.source, "cell.robot")
-        name = self.cell_robot
-        if name is None:
-            if len(cell.robots) != 1:
-                raise c.fail(f"is required: the cell {self.cell_file} has robots {', '.join(cell.robot_names)}")
-            name = cell.robots[0].name
-        if name not in cell.robot_names:
-            raise c.fail(f"must be a robot of {self.cell_file} ({', '.join(cell.robot_names)}), got {name!r}")
-        model = cell.robot(name).model
-        if model != self.robot:
-            raise c.fail(f"must be a {self.robot} (the spec's robot), got {name!r}, a {model}")
-        return cell, name
+        return resolve_cell(self.source, self.cell_file, self.cell_robot, self.robot)
 
     def load_robot(self):
         """The :class:`casp_twin.robot.Robot` the map is built for (with the cell's tool when
@@ -267,17 +251,55 @@ def _joint(value, ctx: _Ctx) -> int:
     return j - 1
 
 
+def parse_branches(value, ctx: _Ctx) -> tuple[str, ...] | None:
+    """``filters.branches`` of a spec: ``"all"`` (None) or a list of branch labels."""
+    if value == "all":
+        return None
+    items = _list(value, ctx, "branch labels (or 'all')")
+    for i, lab in enumerate(items):
+        if lab not in LABELS:
+            raise ctx.index(i).fail(f"must be a branch label ({', '.join(LABELS)}), got {_show(lab)}")
+    return tuple(items)
+
+
+def parse_cell_block(value, ctx: _Ctx, spec_dir: Path) -> tuple[Path | None, str | None]:
+    """The optional ``cell: {file, robot}`` block of a spec: (cell file, robot name or None);
+    the file is resolved against the spec's directory and must exist."""
+    if value is None:
+        return None, None
+    c = _mapping(value, ctx, _CELL_REQ, _CELL_OPT)
+    cell_file = spec_dir / _string(c["file"], ctx.key("file"))
+    if not cell_file.is_file():
+        raise ctx.key("file").fail(f"must name an existing cell file (relative to the spec), got {_show(c['file'])}")
+    cell_robot = _string(c["robot"], ctx.key("robot"), identifier=True) if "robot" in c else None
+    return cell_file, cell_robot
+
+
+def resolve_cell(source: str, cell_file: Path | None, cell_robot: str | None, robot: str):
+    """Load a spec's cell and pick its robot: ``(cell, name)``, ``(None, None)`` without one.
+    Errors name the spec's ``cell.robot`` field."""
+    if cell_file is None:
+        return None, None
+    from .cell import load_cell
+
+    cell = load_cell(cell_file)
+    c = _Ctx(source, "cell.robot")
+    name = cell_robot
+    if name is None:
+        if len(cell.robots) != 1:
+            raise c.fail(f"is required: the cell {cell_file} has robots {', '.join(cell.robot_names)}")
+        name = cell.robots[0].name
+    if name not in cell.robot_names:
+        raise c.fail(f"must be a robot of {cell_file} ({', '.join(cell.robot_names)}), got {name!r}")
+    model = cell.robot(name).model
+    if model != robot:
+        raise c.fail(f"must be a {robot} (the spec's robot), got {name!r}, a {model}")
+    return cell, name
+
+
 def _filters(value, ctx: _Ctx) -> JointFilters:
     f = _mapping(value, ctx, (), _FILTER_OPT)
-    branches = None
-    b = f.get("branches", "all")
-    bc = ctx.key("branches")
-    if b != "all":
-        items = _list(b, bc, "branch labels (or 'all')")
-        for i, lab in enumerate(items):
-            if lab not in LABELS:
-                raise bc.index(i).fail(f"must be a branch label ({', '.join(LABELS)}), got {_show(lab)}")
-        branches = tuple(items)
+    branches = parse_branches(f.get("branches", "all"), ctx.key("branches"))
     ranges = []
     if f.get("joint_ranges") is not None:
         jc = ctx.key("joint_ranges")
@@ -375,15 +397,7 @@ def load_map_spec(path: str | Path) -> MapSpec:
     tool = d.get("tool", "model")
     if tool not in ("model", "cell"):
         raise root.key("tool").fail(f"must be 'model' or 'cell', got {_show(tool)}")
-    cell_file = cell_robot = None
-    if d.get("cell") is not None:
-        cc = root.key("cell")
-        c = _mapping(d["cell"], cc, _CELL_REQ, _CELL_OPT)
-        cell_file = p.parent / _string(c["file"], cc.key("file"))
-        if not cell_file.is_file():
-            raise cc.key("file").fail(f"must name an existing cell file (relative to the spec), got {_show(c['file'])}")
-        if "robot" in c:
-            cell_robot = _string(c["robot"], cc.key("robot"), identifier=True)
+    cell_file, cell_robot = parse_cell_block(d.get("cell"), root.key("cell"), p.parent)
     if cell_file is None and (tool == "cell" or (isinstance(workspace, Box) and workspace.frame == "cell")):
         raise root.key("cell").fail("is required by tool: cell or workspace.frame: cell")
     return MapSpec(src, robot, orients, step, workspace, heights, component, filters, tool, cell_file, cell_robot, text)
