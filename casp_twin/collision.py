@@ -761,27 +761,13 @@ class CollisionWorld:
     def link_distances(self, name: str, other: str, q=None) -> dict[str, float]:
         """Distance [m] from every link of robot ``name`` to object or robot ``other``
         (brute force over shape pairs, no broadphase, allowed pairs included): the
-        independent path the tests compare with the broadphase and with PyBullet."""
-        e = self._entry(name)
-        if q is not None:
-            self.set_q(name, q)
-        if other in self._robots:
-            targets = self._robots[other].shapes
-        else:
-            targets = [i for i, s in enumerate(self._shapes) if s.link == other]
-            if not targets:
-                raise InputError(f"collision world: unknown name {other!r}")
-        req = fcl.DistanceRequest()
-        for o in self._robots.values():
-            self._sync(o)
+        independent path the tests compare with the broadphase and with PyBullet. The
+        minimum per link of :meth:`link_pair_distances` (for self distances use that)."""
+        if other == name:
+            raise InputError(f"link_distances: {name!r} to itself: use link_pair_distances")
         out: dict[str, float] = {}
-        for i in e.shapes:
-            si = self._shapes[i]
-            for j in targets:
-                if j == i:
-                    continue
-                d = fcl.distance(si.obj, self._shapes[j].obj, req, fcl.DistanceResult())
-                out[si.link] = min(out.get(si.link, math.inf), float(d))
+        for (a, _), d in self.link_pair_distances(name, other, q).items():
+            out[a] = min(out.get(a, math.inf), d)
         return out
 
     def link_pair_distances(self, name: str, other: str, q=None) -> dict[tuple[str, str], float]:
