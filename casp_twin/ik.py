@@ -169,6 +169,14 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def wrist_centre(kp: KinParams, geo: OPWGeometry, T_tcp: np.ndarray):
+    """Joint-6 orientation ``R6 (N, 3, 3)`` and wrist centre ``W (N, 3)`` [m, base frame] of
+    TCP poses ``T_tcp (N, 4, 4)`` (T6 = T_tcp @ inv(T_6_tcp))."""
+    R6 = T_tcp[:, :3, :3] @ kp.R_tcp.T
+    W = T_tcp[:, :3, 3] - R6 @ kp.p_tcp + R6 @ geo.W6
+    return R6, W
+
+
 def ik_base(kp: KinParams, geo: OPWGeometry, T_tcp: np.ndarray, eps: float = 1e-12):
     """The (up to) eight base solutions for TCP poses.
 
@@ -181,10 +189,7 @@ def ik_base(kp: KinParams, geo: OPWGeometry, T_tcp: np.ndarray, eps: float = 1e-
         ok: (N, 8) True where the branch reaches the pose (limits not yet applied).
     """
     n = T_tcp.shape[0]
-    # joint-6 frame pose: T6 = T_tcp @ inv(T_6_tcp)
-    R6 = T_tcp[:, :3, :3] @ kp.R_tcp.T
-    p6 = T_tcp[:, :3, 3] - R6 @ kp.p_tcp
-    W = p6 + R6 @ geo.W6
+    R6, W = wrist_centre(kp, geo, T_tcp)
     Wf = (W - geo.o_F) @ geo.R_F  # (N, 3) in F
     X, Y, Z = Wf[:, 0], Wf[:, 1], Wf[:, 2]
     rho2 = X * X + Y * Y - geo.b * geo.b

@@ -338,8 +338,7 @@ class Robot:
         qs, ok = _ik.ik_base(self.kin, self.opw, T)
         geo = self.opw
         if not ok[0].any():
-            R6 = T[0, :3, :3] @ self.kin.R_tcp.T
-            W = T[0, :3, 3] - R6 @ self.kin.p_tcp + R6 @ geo.W6
+            W = _ik.wrist_centre(self.kin, geo, T)[1][0]
             return (
                 f"its wrist centre ({', '.join(f'{v:.3f}' for v in W)}) m is out of the arm's reach "
                 f"(upper arm {abs(geo.u):.3f} m, forearm {abs(geo.v):.3f} m)"

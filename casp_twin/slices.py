@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import ik as _ik
 from . import kinematics as _kin
 from .errors import InputError
 from .ik import LABELS
@@ -77,8 +78,7 @@ def reach_prefilter(robot, T: np.ndarray, slack: float = 1e-3) -> np.ndarray:
     Conservative: every pose the IK can reach passes; the IK decides the rest.
     """
     kp, geo = robot.kin, robot.opw
-    R6 = T[:, :3, :3] @ kp.R_tcp.T
-    W = T[:, :3, 3] - R6 @ kp.p_tcp + R6 @ geo.W6
+    _, W = _ik.wrist_centre(kp, geo, T)
     Wf = (W - geo.o_F) @ geo.R_F
     rho2 = Wf[:, 0] ** 2 + Wf[:, 1] ** 2 - geo.b * geo.b
     xp = np.sqrt(np.maximum(rho2, 0.0))
