@@ -19,7 +19,14 @@ from . import ik as _ik
 from . import kinematics as _kin
 from . import statics as _st
 from .errors import InputError, ModelError
-from .urdf import URDFModel, build_chain, make_transform, parse_urdf, subtree_links
+from .urdf import (
+    URDFModel,
+    build_chain,
+    default_tool_link,
+    make_transform,
+    parse_urdf,
+    subtree_links,
+)
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2], base z up (floor-mounted robot)
 
@@ -407,7 +414,7 @@ def load_robot(
         r = Robot(
             name=s,
             model=model,
-            tool_link=tool_link or reg.get("tool_link") or _default_link(model),
+            tool_link=tool_link or reg.get("tool_link") or default_tool_link(model),
             tcp=tuple(float(v) for v in tcp) if tcp is not None else (0.0, 0.0, 0.0),
             payload=payload,
             tool_frame_link=reg.get("tool_frame_link"),
@@ -426,18 +433,12 @@ def load_robot(
         r = Robot(
             name=model.name,
             model=model,
-            tool_link=tool_link or _default_link(model),
+            tool_link=tool_link or default_tool_link(model),
             tcp=tuple(float(v) for v in tcp) if tcp is not None else (0.0, 0.0, 0.0),
             payload=payload,
         )
     _ = r.chain  # validate the chain now, not on first use
     return r
-
-
-def _default_link(model: URDFModel) -> str:
-    from .urdf import default_tool_link
-
-    return default_tool_link(model)
 
 
 def robot_for_placement(placement) -> Robot:
