@@ -238,7 +238,7 @@ def compare(a, b, path: str, rel: float, diffs: list[str], limit: int = 30) -> N
                 for ln in list(difflib.unified_diff(a, b, "golden", "now", n=0, lineterm=""))[:12]:
                     diffs.append(f"    {ln}")
             return
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             compare(x, y, f"{path}[{i}]", rel, diffs, limit)
         return
     if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
