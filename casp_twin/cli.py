@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CaspError, InfeasibleError, InputError, UnreachableError
-from .outputs import dumps_strict
+from .outputs.files import dumps_strict
 
 
 class _Parser(argparse.ArgumentParser):
@@ -53,8 +53,8 @@ def _robot_args(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args):
-    from .poses import parse_numbers
-    from .robot import Payload, load_robot
+    from .models.poses import parse_numbers
+    from .models.robot import Payload, load_robot
 
     tcp = parse_numbers(args.tcp, 3, "--tcp", " [m]") if args.tcp is not None else None
     for v in tcp or ():
@@ -73,14 +73,14 @@ def _load(args):
 
 
 def _pose_T(text: str):
-    from .poses import parse_numbers, pose_matrix
+    from .models.poses import parse_numbers, pose_matrix
 
     v = parse_numbers(text, 6, "--pose", " (X,Y,Z [m], A,B,C [deg])")
     return pose_matrix(v[:3], v[3:]), v
 
 
 def _cap_objects(robot, res, branches=None) -> list[dict]:
-    from .poses import pose_dict
+    from .models.poses import pose_dict
 
     f_plus, f_minus, t_plus, t_minus = res.split()
     lim = res.limiting
@@ -198,11 +198,11 @@ def cmd_ik(args) -> int:
 
 
 def cmd_capacity(args) -> int:
-    from .poses import parse_numbers
+    from .models.poses import parse_numbers
 
     robot = _load(args)
     if args.engine != "numpy":  # PyBullet only when asked for: capacity stays a light command
-        from .twin import with_engine
+        from .engines.twin import with_engine
 
         robot = with_engine(robot, args.engine)
     if (args.q is None) == (args.pose is None):
@@ -243,17 +243,17 @@ def cmd_capacity(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .calibration import fit_calibration, read_measurements
+    from .models.calibration import fit_calibration, read_measurements
 
     if args.out:
-        from .outputs import check_output_file
+        from .outputs.files import check_output_file
 
         check_output_file(args.out, "--out")
     robot = _load(args)
     rows = read_measurements(args.measurements, robot)
     result = fit_calibration(robot, rows, fit_tool_mass=args.fit_tool_mass, tool_mass0=args.tool_mass)
     if args.out:
-        from .outputs import atomic_write_text
+        from .outputs.files import atomic_write_text
 
         atomic_write_text(args.out, result.to_yaml())
     if args.json:
@@ -273,18 +273,18 @@ def cmd_map_heatmap(args) -> int:
     """A Figure 3 style heatmap of one slice of a sampling spec, computed on demand."""
     import time
 
-    from .heatmap import (
+    from .forcemap.heatmap import (
         compute_slice_direction,
         load_slice_spec,
         slice_extent,
         tool_direction,
     )
-    from .ik import LABELS
-    from .outputs import IMAGE_EXTENSIONS, check_output_file
-    from .poses import parse_numbers
-    from .robot import load_robot
-    from .slices import compute_slice
-    from .statics import COMPONENTS
+    from .forcemap.slices import compute_slice
+    from .kernels.ik import LABELS
+    from .kernels.statics import COMPONENTS
+    from .models.poses import parse_numbers
+    from .models.robot import load_robot
+    from .outputs.files import IMAGE_EXTENSIONS, check_output_file
 
     check_output_file(args.out, "--out", IMAGE_EXTENSIONS)
     if args.csv:
@@ -297,7 +297,7 @@ def cmd_map_heatmap(args) -> int:
     try:
         spec = load_slice_spec(src)
     except InputError:
-        from .mapspec import load_map_spec
+        from .forcemap.spec import load_map_spec
 
         try:
             load_map_spec(src)
@@ -337,7 +337,7 @@ def cmd_map_heatmap(args) -> int:
         branches = (args.branch,)
     robot = load_robot(spec.robot)
     if args.engine != "numpy":
-        from .twin import with_engine
+        from .engines.twin import with_engine
 
         robot = with_engine(robot, args.engine)
     cell, name = spec.load_cell()
@@ -365,7 +365,7 @@ def cmd_map_heatmap(args) -> int:
 
 def _report_heatmap(sl, robot, args, head: str, cell, name, where: str) -> int:
     """Print the slice's peak and draw the heatmap (and the CSV) of `casp map heatmap`."""
-    from .heatmap import render_heatmap, write_csv
+    from .forcemap.heatmap import render_heatmap, write_csv
 
     peak, (px, py) = sl.peak()
     unit = "kN*m" if sl.component.startswith("t") else "kN"
@@ -389,10 +389,10 @@ def _report_heatmap(sl, robot, args, head: str, cell, name, where: str) -> int:
 
 def cmd_place(args) -> int:
     """Where to clamp the specimen of a testing motion: exit 0 feasible, 1 infeasible."""
-    from .cell import load_cell
-    from .motion import load_motion
-    from .placement import format_report, place
-    from .poses import parse_numbers
+    from .models.cell import load_cell
+    from .models.motion import load_motion
+    from .models.poses import parse_numbers
+    from .placement.search import format_report, place
 
     cell = load_cell(args.cell)
     motion = load_motion(args.motion)
@@ -419,7 +419,7 @@ def cmd_place(args) -> int:
 def _place_options(args) -> tuple[float, float, float]:
     """`casp place`'s --step [m], --safety and --margin [m] (defaults 0.001, 1.0, 0.02), each
     and --top checked against its documented range."""
-    from .poses import parse_numbers
+    from .models.poses import parse_numbers
 
     step = parse_numbers(args.step, 1, "--step", " [m]")[0] if args.step is not None else 0.001
     safety = parse_numbers(args.safety, 1, "--safety", "")[0] if args.safety is not None else 1.0
@@ -432,22 +432,22 @@ def _place_options(args) -> tuple[float, float, float]:
 
 
 def _place_two_robot(args, cell, motion) -> int:
-    """`casp place` of a two-robot motion (casp_twin.coop.place): exit 0 feasible, 1 not."""
-    from .coop.place import format_shared, place_shared
+    """`casp place` of a two-robot motion (casp_twin.placement.shared): exit 0 feasible, 1 not."""
+    from .placement.shared import format_shared, place_shared
 
     for flag, v in (("--map", args.map), ("--prefer", args.prefer), ("--robot", args.robot)):
         if v:
             raise InputError(f"{flag} is not built for two-robot motions yet ({args.motion} has a two_robot block; both robots are used)")
     step, safety, margin = _place_options(args)
-    if motion.two_robot.mode == "opposed":  # the specimen between the grippers (casp_twin.coop.place_opposed)
-        from .coop.place_opposed import format_opposed, place_opposed
+    if motion.two_robot.mode == "opposed":  # the specimen between the grippers (casp_twin.placement.opposed)
+        from .placement.opposed import format_opposed, place_opposed
 
         res = place_opposed(cell, motion, top_k=args.top, step=step, safety=safety, collision=not args.no_collision, margin=margin,
                             fallbacks=not args.no_fallbacks)
         print(dumps_strict(res.to_json(cell), indent=1) if args.json else format_opposed(res, cell))
         return 0 if res.feasible else 1
-    if motion.two_robot.mode == "independent":  # each robot its own load paths (casp_twin.coop.place_independent)
-        from .coop.place_independent import format_independent, place_independent
+    if motion.two_robot.mode == "independent":  # each robot its own load paths (casp_twin.placement.independent)
+        from .placement.independent import format_independent, place_independent
 
         res = place_independent(cell, motion, step=step, safety=safety, margin=margin, top_k=args.top,
                                 collision=not args.no_collision, fallbacks=not args.no_fallbacks)
@@ -483,7 +483,7 @@ def _map_coverage(fm) -> dict:
 
 
 def _map_coverage_of(path) -> dict:
-    from .forcemap import ForceMap
+    from .forcemap.store import ForceMap
 
     with ForceMap.open(path) as fm:
         return _map_coverage(fm)
@@ -496,12 +496,12 @@ def _coverage_json(path, cov: dict) -> dict:
 
 def _map_heatmap_from_map(args, src: str) -> int:
     """`casp map heatmap MAP.sqlite`: a stored (z, A, B, C) plane of a prebuilt map."""
-    from .cell import load_cell
-    from .forcemap import ForceMap, slice_from_map
-    from .heatmap import tool_direction
-    from .ik import LABELS
-    from .poses import parse_numbers
-    from .statics import COMPONENTS
+    from .forcemap.heatmap import tool_direction
+    from .forcemap.store import ForceMap, slice_from_map
+    from .kernels.ik import LABELS
+    from .kernels.statics import COMPONENTS
+    from .models.cell import load_cell
+    from .models.poses import parse_numbers
 
     if args.step is not None:
         raise InputError(f"--step {args.step}: a map has its own grid step; leave --step out with a MAP")
@@ -543,8 +543,8 @@ def _map_heatmap_from_map(args, src: str) -> int:
 
 def cmd_map_build(args) -> int:
     """`casp map build SPEC --out MAP.sqlite`: build or resume a force-torque map."""
-    from .forcemap import MAX_UNIT_SIZE, build_map
-    from .mapspec import load_map_spec
+    from .forcemap.spec import load_map_spec
+    from .forcemap.store import MAX_UNIT_SIZE, build_map
 
     spec = load_map_spec(args.spec, allow_large=args.allow_large)
     if args.workers is not None and args.workers < 1:
@@ -554,7 +554,7 @@ def cmd_map_build(args) -> int:
     try:
         robot = None
         if args.engine != "numpy":
-            from .twin import with_engine
+            from .engines.twin import with_engine
 
             robot = with_engine(spec.load_robot(), args.engine)
         rep = build_map(spec, args.out, robot=robot, workers=args.workers, unit_size=args.unit_size,
@@ -578,8 +578,8 @@ def cmd_map_build(args) -> int:
 
 def _map_rows_objects(rows) -> list[dict]:
     """MapRows -> the JSON objects of `casp capacity` (plus the pose id)."""
-    from .poses import pose_matrix
-    from .robot import CapacityResult
+    from .models.poses import pose_matrix
+    from .models.robot import CapacityResult
 
     T = np.array([pose_matrix(rows.xyz[i], rows.abc[i]) for i in range(len(rows))]).reshape(-1, 4, 4)
     res = CapacityResult(rows.q, rows.cap, rows.limiting, rows.cond, rows.singular, rows.gravity_ok, rows.tau_g, T)
@@ -591,9 +591,9 @@ def _map_rows_objects(rows) -> list[dict]:
 
 def cmd_map_query(args) -> int:
     """`casp map query MAP --pose ... | --z-range LO,HI --abc A,B,C | --q ...`."""
-    from .forcemap import ForceMap
-    from .poses import parse_numbers
-    from .statics import COMPONENTS
+    from .forcemap.store import ForceMap
+    from .kernels.statics import COMPONENTS
+    from .models.poses import parse_numbers
 
     modes = [m for m in ("pose", "z_range", "q") if getattr(args, m) is not None]
     if len(modes) != 1:
@@ -667,9 +667,9 @@ class _RobotBound:
 def cmd_dryrun(args) -> int:
     """The full-cell dry run: placement, the grip, planning, timing, exports, preview, report."""
     from .dryrun import DryRunOptions, check_options, run_dryrun
-    from .motion import load_motion
-    from .outputs import check_output_dir
-    from .poses import parse_numbers
+    from .models.motion import load_motion
+    from .models.poses import parse_numbers
+    from .outputs.files import check_output_dir
 
     two = load_motion(args.motion).two_robot is not None  # checked before anything is written
     if two:
@@ -685,7 +685,7 @@ def cmd_dryrun(args) -> int:
         raise InputError(f"--margin must be a number >= 0 m, got {args.margin}")
     if not (math.isfinite(args.velocity_scale) and 0 < args.velocity_scale <= 1):
         raise InputError(f"--velocity-scale must be in (0, 1], got {args.velocity_scale}")
-    from .export import KrlIO
+    from .outputs.export import KrlIO
 
     for flag, v, hi in (("--krl-tool", args.krl_tool, 16), ("--krl-base", args.krl_base, 32)):
         if not 1 <= v <= hi:
@@ -726,7 +726,7 @@ def cmd_dryrun(args) -> int:
     check_options(opt)
     check_output_dir(args.out, "--out")
     if two:
-        from .coop.dryrun import run_two_robot_dryrun
+        from .procedure.two_robot import run_two_robot_dryrun
 
         res = run_two_robot_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
     else:
@@ -766,7 +766,7 @@ def _sim_args(s) -> None:
 
 def cmd_simulate(args) -> int:
     """The simulation alone on an existing dry-run directory."""
-    from .outputs import RunDir
+    from .outputs.files import RunDir
     from .sim import simulate_run_dir
 
     with RunDir(args.run, (), command="casp dryrun", option="--run").locked():  # no dry run writes there meanwhile
@@ -794,8 +794,7 @@ def cmd_preview(args) -> int:
     """The cell (and a dry run's motion) in Meshcat: a local server or a static HTML file."""
     import time
 
-    from .cell import BUNDLED_CELL, load_cell
-    from .preview import (
+    from .engines.preview import (
         dryrun_scene,
         preview_timeline,
         recording_visualizer,
@@ -803,13 +802,14 @@ def cmd_preview(args) -> int:
         stop_server,
         write_static_html,
     )
-    from .robot import robot_for_placement
+    from .models.cell import BUNDLED_CELL, load_cell
+    from .models.robot import robot_for_placement
 
     _in_range("--load-seconds", args.load_seconds, 0.1, 3600.0, " s")
     if args.seconds is not None:
         _in_range("--seconds", args.seconds, 0.0, 1e7, " s")
     if args.html:
-        from .outputs import check_output_file
+        from .outputs.files import check_output_file
 
         check_output_file(args.html, "--html", (".html", ".htm"))
     cell = load_cell(args.cell or BUNDLED_CELL)

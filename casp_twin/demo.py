@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from .cell import BUNDLED_CELL, load_cell
-from .poses import abc_to_matrix, pose_matrix
-from .robot import robot_for_placement
+from .models.cell import BUNDLED_CELL, load_cell
+from .models.poses import abc_to_matrix, pose_matrix
+from .models.robot import robot_for_placement
 
 CASE_XYZ = (0.50, 1.56, 1.30)  # [m] robot_1 base frame, paper section 5
 CASE_ABC = (-90.0, 0.0, 180.0)  # [deg], paper section 5

@@ -3,13 +3,13 @@ collision-aware approach and retreat, timing, exports, 3-D preview and a go/no-g
 
 Steps (each reported through ``progress``):
 
-1. placement (:func:`casp_twin.placement.place`, or a ``placement.json`` of ``casp place``):
+1. placement (:func:`casp_twin.placement.search.place`, or a ``placement.json`` of ``casp place``):
    robot, start pose, branch, capacity margins; the fixture point on the field's slot grid by
    default;
-2. the collision world (:mod:`casp_twin.fixture_world`): the cell, the other robots parked at
+2. the collision world (:mod:`casp_twin.procedure.fixture_world`): the cell, the other robots parked at
    their home configurations, the fixture, the specimen (from the fixture top into the upper
-   jaw) and the upper jaw's open/closed geometry (:class:`casp_twin.fixture_world.JawModel`);
-3. the grip as the lab runs it, phase by phase (:data:`casp_twin.timing.PHASES`):
+   jaw) and the upper jaw's open/closed geometry (:class:`casp_twin.procedure.fixture_world.JawModel`);
+3. the grip as the lab runs it, phase by phase (:data:`casp_twin.engines.timing.PHASES`):
    ``approach`` home -> the pre-position on the specimen's axis (joint space, planned with the
    specimen and the fixture as obstacles, jaw open; the jaw's mouth ``clear_distance`` beyond
    the specimen's end), ``insert`` (a straight TCP line along the axis at ``insert_speed`` to
@@ -17,7 +17,7 @@ Steps (each reported through ``progress``):
    ``clamp`` (the jaw closes: a dwell of ``clamp_s``), ``load`` (the load path at the test
    velocity), ``release`` (the jaw opens: a dwell of ``release_s``), ``depart`` (the straight
    line back out along the axis) and ``retreat`` -> home (joint space, planned);
-4. timing (:mod:`casp_twin.timing`) and its checks: joint limits, TCP speed within 1 %;
+4. timing (:mod:`casp_twin.engines.timing`) and its checks: joint limits, TCP speed within 1 %;
 5. clearances along every phase (densified to at most 1 deg per joint between checks);
 6. exports: ``placement.json``, ``trajectory.csv``, ``trajectory.json`` (the load phase
    decimated to ``export_period``), ``NAME.src`` / ``NAME.dat`` (KRL), ``preview.html``,
@@ -38,9 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InfeasibleError, InputError
-from .fixture_world import SPECIMEN_DIAMETER  # noqa: F401 (re-exported: the dry run's default diameter)
-from .outputs import atomic_write_text, dumps_strict, md_escape
-from .poses import matrix_to_abc, pose_dict
+from .models.poses import matrix_to_abc, pose_dict
+from .outputs.files import atomic_write_text, dumps_strict, md_escape
+from .procedure.fixture_world import SPECIMEN_DIAMETER  # noqa: F401 (re-exported: the dry run's default diameter)
 
 DEFAULT_PROGRAM = "casp_dryrun"
 OUTPUT_FILES = ("placement.json", "trajectory.csv", "trajectory.json", "preview.html", "heatmap.png", "report.md",
@@ -81,8 +81,8 @@ class DryRunOptions:
         clamp_s, release_s: the jaw's closing and opening dwell [s].
         export_period: load-phase period of the trajectory files [s] (None: every sample).
         krl_tool_no, krl_base_no, krl_io: the KRL program's tool/base numbers and jaw I/O
-            (:class:`casp_twin.export.KrlIO` order: close out, open out, closed in, open in).
-        krl_sync_io: two-robot programs (:mod:`casp_twin.coop.export`): the first ``$OUT`` and
+            (:class:`casp_twin.outputs.export.KrlIO` order: close out, open out, closed in, open in).
+        krl_sync_io: two-robot programs (:mod:`casp_twin.outputs.two_robot`): the first ``$OUT`` and
             the first ``$IN`` number of the synchronisation signals (one of each per sync point,
             consecutive, in the order of the sync points).
     """
@@ -215,8 +215,8 @@ def _component(required) -> str:
 def write_heatmap(path, robot, cand, cell, step: float = 0.02) -> dict:
     """The capacity slice at the start height and orientation (the placement's branch, the
     dominant component of the required wrench) with the start point marked."""
-    from .heatmap import render_heatmap
-    from .slices import compute_slice
+    from .forcemap.heatmap import render_heatmap
+    from .forcemap.slices import compute_slice
 
     comp = _component(cand.path[0].required) if cand.path else "fz+"
     abc = tuple(float(v) for v in matrix_to_abc(cand.T_base_start[:3, :3]))
@@ -249,9 +249,9 @@ def _scene(cell, cand, motion, robots, fixture, specimen, tcp_line_cell) -> dict
 
 
 def _placement_from_file(path, cell, motion, opt):
-    """A :class:`casp_twin.placement.PlacementResult` from a ``casp place --json`` file: its
-    start pose and branch re-verified for ``motion`` (:func:`casp_twin.placement.evaluate_start`)."""
-    from .placement import PlacementResult, evaluate_start
+    """A :class:`casp_twin.placement.search.PlacementResult` from a ``casp place --json`` file: its
+    start pose and branch re-verified for ``motion`` (:func:`casp_twin.placement.search.evaluate_start`)."""
+    from .placement.search import PlacementResult, evaluate_start
 
     p = Path(path)
     try:
@@ -299,7 +299,7 @@ def _placement_from_file(path, cell, motion, opt):
 
 
 def _abc_matrix(abc):
-    from .poses import abc_to_matrix
+    from .models.poses import abc_to_matrix
 
     return abc_to_matrix(abc)
 
@@ -321,20 +321,20 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     """Run the whole dry run and write its files into ``out_dir``.
 
     Args:
-        cell: a :class:`casp_twin.cell.Cell` or a path to a cell file.
-        motion: a :class:`casp_twin.motion.Motion` or a path to a motion file.
+        cell: a :class:`casp_twin.models.cell.Cell` or a path to a cell file.
+        motion: a :class:`casp_twin.models.motion.Motion` or a path to a motion file.
         out_dir: directory to write into (created): new, empty, an earlier dry run's (marker
             ``.casp-run.json``), or any directory with ``options.force``; locked while the run
-            writes (:class:`casp_twin.outputs.RunDir`).
+            writes (:class:`casp_twin.outputs.files.RunDir`).
         progress: called with one line per step (None: silent).
 
     Returns:
         a :class:`DryRunResult`; ``ok`` False with a ``reason`` when the placement is
         infeasible, a phase collides or cannot be planned, or a timing check fails.
     """
-    from .cell import load_cell
-    from .motion import load_motion
-    from .outputs import RunDir
+    from .models.cell import load_cell
+    from .models.motion import load_motion
+    from .outputs.files import RunDir
 
     opt = options or DryRunOptions()
     check_options(opt)
@@ -362,8 +362,8 @@ SEED_MAX = 2**32 - 2
 
 def check_options(opt: DryRunOptions) -> None:
     """Reject bad options before anything is loaded or written (InputError naming the option)."""
-    from .export import _KRL_NAME
-    from .outputs import check_file_name
+    from .outputs.export import _KRL_NAME
+    from .outputs.files import check_file_name
 
     check_file_name(opt.program, "--program")
     if not _KRL_NAME.match(opt.program):
@@ -377,7 +377,15 @@ def check_options(opt: DryRunOptions) -> None:
 
 
 def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: float, cell_file=None, motion_file=None) -> DryRunResult:
-    from .export import (
+    from .engines.timing import (
+        PHASES,
+        DryRunTrajectory,
+        check_limits,
+        components_from_motion,
+        time_joint_path,
+    )
+    from .models.robot import robot_for_placement
+    from .outputs.export import (
         KrlIO,
         export_rows,
         krl_program,
@@ -387,15 +395,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         write_trajectory_csv,
         write_trajectory_json,
     )
-    from .placement import place
-    from .robot import robot_for_placement
-    from .timing import (
-        PHASES,
-        DryRunTrajectory,
-        check_limits,
-        components_from_motion,
-        time_joint_path,
-    )
+    from .placement.search import place
 
     res = DryRunResult(False, "", out)
     nums = res.numbers
@@ -484,7 +484,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
     nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
     res.files["heatmap.png"] = out / "heatmap.png"
     stages["heatmap"] = time.perf_counter() - t1
-    from .setup_sheet import write_setup_sheet
+    from .outputs.setup_sheet import write_setup_sheet
 
     t1 = time.perf_counter()
     sheet = write_setup_sheet(out, cell, cand, motion, program=opt.program)
@@ -601,7 +601,12 @@ def write_preview(path, cell, robots: dict, scene: dict, traj, name: str, load_p
     """``preview.html``: the animated Meshcat scene of ``traj`` (a DryRunTrajectory) with its
     overlay; ``scene["force_timeline"]`` (``t`` [s, trajectory clock], ``n`` [N]), when the
     simulation set it, makes the overlay show the simulated force instead of the nominal one."""
-    from .preview import dryrun_scene, preview_timeline, recording_visualizer, write_static_html
+    from .engines.preview import (
+        dryrun_scene,
+        preview_timeline,
+        recording_visualizer,
+        write_static_html,
+    )
 
     vis = recording_visualizer()
     tp = preview_timeline(traj, load_preview_s)
@@ -645,8 +650,8 @@ def insertion_line(robot, T0, q0, branch: str, length: float, speed: float, lim,
     configuration on ``branch``) straight to it at ``speed`` [m/s] (``timing.time_tcp_line``),
     ending exactly at ``q0``. Returns ``(T_pre, q_pre, phase)`` or why it cannot be used (str;
     ``axis`` names the axis in that text)."""
-    from .ik import LABELS
-    from .timing import _unwrap_to, time_tcp_line
+    from .engines.timing import _unwrap_to, time_tcp_line
+    from .kernels.ik import LABELS
 
     T0 = np.asarray(T0, dtype=float)
     q0 = np.asarray(q0, dtype=float)
@@ -673,10 +678,10 @@ def _attempt(cell, motion, robots, cand, comps, opt, progress):
     """Collision world, the grip phases, their clearances and the planning of approach and
     retreat for one placement candidate: a dict of the pieces, or the reason (str) it cannot
     be used."""
+    from .engines.planning import plan_joint_path
+    from .engines.timing import TimingLimits, hold_phase, time_motion, time_tcp_line
     from .errors import PlanningError
-    from .fixture_world import fixture_world, jaw_specimen_check
-    from .planning import plan_joint_path
-    from .timing import TimingLimits, hold_phase, time_motion, time_tcp_line
+    from .procedure.fixture_world import fixture_world, jaw_specimen_check
 
     robot = robots[cand.robot]
     name = cand.robot
@@ -1013,7 +1018,7 @@ def _write_report(out: Path, res: DryRunResult, opt: DryRunOptions) -> None:
                   f"{g['insert_speed_m_s']:g} m/s, clamp dwell {g['clamp_s']:.2f} s, release dwell {g['release_s']:.2f} s.", ""]
             L += open_jaw_lines(g.get("open_jaw_checks"), "the specimen", "specimen")
     # ---- phases
-    from .timing import PHASES
+    from .engines.timing import PHASES
 
     rows = [k for k in PHASES if k in n and "duration_s" in n[k]]
     if rows:

@@ -29,7 +29,7 @@ def pytest_configure(config):
     try:
         import numpy as np
 
-        from casp_twin.robot import load_robot
+        from casp_twin.models.robot import load_robot
 
         r = load_robot("kr1000_titan")
         q = np.random.default_rng(0).uniform(r.lower, r.upper, (64, 6))
@@ -53,9 +53,9 @@ def pytest_collection_modifyitems(items):
 def shared_placement():
     """``place_shared`` of the shared 60 kN pull (defaults), made once per session and shared
     by tests/test_coop_place.py and tests/test_coop_dryrun.py."""
-    from casp_twin.cell import load_cell
-    from casp_twin.coop.place import place_shared
-    from casp_twin.motion import load_motion
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.placement.shared import place_shared
 
     return place_shared(load_cell(ROOT / "scenes" / "dual_cell.yaml"), load_motion(ROOT / "scenes" / "motions" / "tensile_60kN_shared.yaml"))
 

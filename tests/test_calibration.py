@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import KR800
 
-from casp_twin.calibration import fit_calibration, read_measurements
 from casp_twin.cli import main
 from casp_twin.errors import InputError
-from casp_twin.robot import Payload, load_robot
-from casp_twin.statics import COMPONENTS
+from casp_twin.kernels.statics import COMPONENTS
+from casp_twin.models.calibration import fit_calibration, read_measurements
+from casp_twin.models.robot import Payload, load_robot
 
 
 def _write_rows(path, robot_true, n=80, seed=3, noise=0.0):

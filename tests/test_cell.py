@@ -1,4 +1,4 @@
-"""Tests for casp_twin.cell: the bundled dual cell, frames, field geometry, validation."""
+"""Tests for casp_twin.models.cell: the bundled dual cell, frames, field geometry, validation."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from casp_twin.cell import (
+from casp_twin.errors import InputError
+from casp_twin.models.cell import (
     BUNDLED_CELL,
     Cell,
     ClampingField,
@@ -19,7 +20,6 @@ from casp_twin.cell import (
     ToolSpec,
     load_cell,
 )
-from casp_twin.errors import InputError
 
 REPO = Path(__file__).resolve().parent.parent
 CASE_STUDY_BASE = np.array([0.50, 1.56, 1.30])  # paper section 5, robot_1 base frame

@@ -10,8 +10,8 @@ import pytest
 from conftest import KR800
 
 from casp_twin.cli import main
-from casp_twin.poses import pose_matrix
-from casp_twin.robot import load_robot
+from casp_twin.models.poses import pose_matrix
+from casp_twin.models.robot import load_robot
 
 
 def run(capsys, *argv):
@@ -195,7 +195,7 @@ def test_capacity_pose_one_block_per_configuration(capsys):
 def test_abc_conversions_against_scipy():
     from scipy.spatial.transform import Rotation
 
-    from casp_twin.poses import abc_to_matrix, matrix_to_abc
+    from casp_twin.models.poses import abc_to_matrix, matrix_to_abc
 
     rng = np.random.default_rng(1)
     abc = rng.uniform([-180, -90, -180], [180, 90, 180], (5000, 3))

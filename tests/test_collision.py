@@ -19,12 +19,12 @@ import math
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
-from casp_twin.collision import CollisionWorld, _body_frames
+from casp_twin.engines.collision import CollisionWorld, _body_frames
+from casp_twin.engines.twin import FIELD, Twin
 from casp_twin.errors import InputError
-from casp_twin.kinematics import joint_frames
-from casp_twin.poses import pose_matrix
-from casp_twin.twin import FIELD, Twin
+from casp_twin.kernels.kinematics import joint_frames
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.poses import pose_matrix
 
 FIXTURE = ((2.0, 0.76, 0.3), (0.4, 0.4, 0.6))
 CASE_XYZ = (0.5, 1.56, 1.3)  # robot_1 base frame, paper section 5
@@ -243,7 +243,7 @@ def test_overlap_is_a_violation_at_margin_zero(cell, q_case):
 def test_world_without_environment_objects(cell):
     """A robot alone (no floor, field or anything): self pairs only; A3 at its limit folds
     link_4 onto link_2 (a collision), HOME is free with the wrist gap as its closest pair."""
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     r = load_robot("kr1000_titan")
     w = CollisionWorld(margin=0.02)
@@ -409,7 +409,7 @@ def test_mesh_robot_loads_into_bvh(tmp_path):
     hull, which contains the mesh) and within 2 cm of it for these convex-ish castings."""
     from conftest import KR800
 
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     r = load_robot(KR800)
     assert any(g.kind == "mesh" for lk in r.model.links.values() for g in lk.collisions)

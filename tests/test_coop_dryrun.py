@@ -1,4 +1,4 @@
-"""The two-robot dry run (casp_twin/coop/dryrun.py): one clock, sync order, the dense
+"""The two-robot dry run (casp_twin/procedure/two_robot.py): one clock, sync order, the dense
 independent (PyBullet) check of both returned trajectories, the CLI.
 
 One small two-robot dry run of the shared 60 kN pull (the session's placement; the load path
@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casp_twin.cell import load_cell
-from casp_twin.motion import load_motion
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import load_motion
 
 REPO = Path(__file__).resolve().parents[1]
 CELL = REPO / "scenes" / "dual_cell.yaml"
@@ -26,9 +26,9 @@ MARGIN = 0.02
 
 @pytest.fixture(scope="module")
 def run(shared_placement):
-    from casp_twin.coop import dryrun as cd
     from casp_twin.dryrun import DryRunOptions
-    from casp_twin.placement import _cached_robot
+    from casp_twin.placement.search import _cached_robot
+    from casp_twin.procedure import two_robot as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)
@@ -71,7 +71,7 @@ def test_one_clock_and_waits_hold(run):
 
 
 def _runs(labels):
-    from casp_twin.coop.dryrun import _runs as r
+    from casp_twin.procedure.two_robot import _runs as r
 
     return r(labels)
 
@@ -126,7 +126,7 @@ def test_dense_independent_pybullet_check(run):
     is open around it (insert, release, depart) it does not touch it."""
     import pybullet as p
 
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
 
     plan, cell, rob = run["plan"], run["cell"], run["robots"]
     a, b = (run["trajs"][n] for n in ("robot_1", "robot_2"))
@@ -174,7 +174,7 @@ def test_dense_independent_pybullet_check(run):
 
 
 def _closed(tr, k):
-    from casp_twin.coop.dryrun import _jaw_at
+    from casp_twin.procedure.two_robot import _jaw_at
 
     return _jaw_at(tr, k) == "closed"
 
@@ -233,8 +233,8 @@ def test_report_covers_both_robots(run, tmp_path):
     """report.md of the fixture's run: GO, both robots' placement rows, every sync point with
     its time, the procedure of both robots, the closest-approach tables of both, the bodies
     with their sources."""
-    from casp_twin.coop.dryrun import _write_report
     from casp_twin.dryrun import DryRunOptions, DryRunResult
+    from casp_twin.procedure.two_robot import _write_report
 
     res = DryRunResult(True, "", tmp_path, numbers={"motion": run["motion"].name, "cell": run["cell"].name, "mode": "shared",
                                                     **run["numbers"]})
@@ -255,7 +255,7 @@ def test_scene_allowances_absent_and_engaged(run):
     """A body both absent (not handed in yet) and gripped: the jaw's allowance survives the
     body's return, and an absent body stays allowed for the whole robot when the jaw lets go;
     a carried body follows its robot's TCP (re-posed in FCL: the distance changes)."""
-    from casp_twin.coop.dryrun import _Scene
+    from casp_twin.procedure.two_robot import _Scene
 
     sc = _Scene(run["cell"], run["robots"], run["plan"], MARGIN)
     w, jaw = sc.world, sc.jaw_link["robot_1"]
@@ -293,11 +293,11 @@ def test_concurrent_approach_is_opt_in_and_checked(shared_placement):
     SYNC_R1_CLAMPED, and robot_2 never inserts before it."""
     import dataclasses
 
-    from casp_twin.cell import load_cell
-    from casp_twin.coop import dryrun as cd
     from casp_twin.dryrun import DryRunOptions
-    from casp_twin.motion import load_motion
-    from casp_twin.placement import _cached_robot
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.placement.search import _cached_robot
+    from casp_twin.procedure import two_robot as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)

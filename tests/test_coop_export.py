@@ -1,7 +1,7 @@
-"""Two-robot exports (casp_twin.coop.export) of a real two-robot procedure: the shared 60 kN pull
-(scenes/motions/tensile_60kN_shared.yaml) placed by casp_twin.coop.place.place_shared, converted
+"""Two-robot exports (casp_twin.outputs.two_robot) of a real two-robot procedure: the shared 60 kN pull
+(scenes/motions/tensile_60kN_shared.yaml) placed by casp_twin.placement.shared.place_shared, converted
 to a TwoRobotPlacement by a small builder here (the dry run's own adapter is coopdry's), timed by
-casp_twin.timing (joint paths home -> pre-position, the insertion, the jaw dwell, a 0.5 mm piece of
+casp_twin.engines.timing (joint paths home -> pre-position, the insertion, the jaw dwell, a 0.5 mm piece of
 the load path, the departure, the retreat) and padded with ``wait`` holds to one clock.
 
 References: the one-robot file columns; the phase labels of both files row by row (robot_2
@@ -22,16 +22,8 @@ import pytest
 import umsgpack
 from test_export import parse_dat, parse_krl_src
 
-from casp_twin.cell import load_cell
-from casp_twin.coop.common import ArmLoad, Body, Grip, SyncPoint, TwoRobotPlacement
-from casp_twin.coop.export import write_two_robot_exports
-from casp_twin.coop.place import place_shared
 from casp_twin.dryrun import DryRunOptions
-from casp_twin.errors import InputError
-from casp_twin.export import CSV_COLUMNS, read_trajectory_csv
-from casp_twin.motion import load_motion
-from casp_twin.robot import robot_for_placement
-from casp_twin.timing import (
+from casp_twin.engines.timing import (
     DryRunTrajectory,
     LoadComponent,
     TimingLimits,
@@ -41,6 +33,14 @@ from casp_twin.timing import (
     time_motion,
     time_tcp_line,
 )
+from casp_twin.errors import InputError
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import load_motion
+from casp_twin.models.robot import robot_for_placement
+from casp_twin.models.setup import ArmLoad, Body, Grip, SyncPoint, TwoRobotPlacement
+from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv
+from casp_twin.outputs.two_robot import write_two_robot_exports
+from casp_twin.placement.shared import place_shared
 
 REPO = Path(__file__).resolve().parents[1]
 CELL = REPO / "scenes" / "dual_cell.yaml"
@@ -163,7 +163,7 @@ def case(tmp_path_factory):
 
 
 def test_files_written(case):
-    from casp_twin.coop.export import export_names
+    from casp_twin.outputs.two_robot import export_names
 
     names = {"trajectory_robot_1.csv", "trajectory_robot_1.json", "trajectory_robot_2.csv", "trajectory_robot_2.json",
              "casp_dryrun_robot_1.src", "casp_dryrun_robot_1.dat", "casp_dryrun_robot_2.src", "casp_dryrun_robot_2.dat",
@@ -356,7 +356,7 @@ def test_krl_both_programs_sync_deadlock_free(case):
 
 
 def test_krl_sync_errors(case):
-    from casp_twin.coop.export import krl_programs
+    from casp_twin.outputs.two_robot import krl_programs
 
     r1, r2 = case["plan"].robots
     args = (case["cell"], case["motion"], case["robots"], case["plan"], case["trajs"])
@@ -375,7 +375,7 @@ def test_krl_sync_errors(case):
         krl_programs(*args, [SyncPoint("SYNC_" + "X" * 20, t_b, (), "x")], case["opt"])
     # no fixture (mode opposed): the operator hands the specimen into robot_1's open jaw (a HALT
     # before its clamp: robot_2 does not hold it yet); robot_2 clamps on a held part: no HALT there
-    from casp_twin.export import render_krl
+    from casp_twin.outputs.export import render_krl
 
     free = dataclasses.replace(case["plan"], fixture=None)
     progs = krl_programs(case["cell"], case["motion"], case["robots"], free, case["trajs"], case["sync"], case["opt"])
@@ -436,7 +436,7 @@ def test_preview_animates_both_robots(case):
 
 
 def test_setup_sheet_numbers(case):
-    from casp_twin.coop.export import sheet_numbers_two
+    from casp_twin.outputs.two_robot import sheet_numbers_two
 
     cell, plan = case["cell"], case["plan"]
     n = sheet_numbers_two(cell, case["motion"], plan, case["sync"])
@@ -459,10 +459,10 @@ def test_krl_resisting_robot_and_pivot_load(case):
     """A robot with an empty load (it holds its pose and resists) gets the HALT and the sync but no
     load LIN; a load that turns about a pivot away from the TCP (a yoke about its load point) is
     cut into LINs whose chords stay within 0.1 mm of the sampled arc."""
-    from casp_twin.coop.export import _pivot_load, krl_programs
-    from casp_twin.export import render_krl
-    from casp_twin.poses import abc_to_matrix
-    from casp_twin.timing import TimedPhase
+    from casp_twin.engines.timing import TimedPhase
+    from casp_twin.models.poses import abc_to_matrix
+    from casp_twin.outputs.export import render_krl
+    from casp_twin.outputs.two_robot import _pivot_load, krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -518,9 +518,9 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     """A robot whose load ends first holds its end pose, still loaded, in a second ``load`` phase
     (common.py: the slower load sets the length): its program has one load LIN (to where its own
     load ends) and then stands still until SYNC_LOAD_END, like a wait."""
-    from casp_twin.coop.export import krl_programs
-    from casp_twin.export import render_krl
-    from casp_twin.timing import TimedPhase
+    from casp_twin.engines.timing import TimedPhase
+    from casp_twin.outputs.export import render_krl
+    from casp_twin.outputs.two_robot import krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots

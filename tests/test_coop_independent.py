@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import yaml
 
-from casp_twin.cell import load_cell
-from casp_twin.coop.place_independent import place_independent, to_placement
 from casp_twin.errors import InputError
-from casp_twin.motion import Motion, load_motion
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import Motion, load_motion
+from casp_twin.placement.independent import place_independent, to_placement
 
 REPO = Path(__file__).resolve().parents[1]
 CELL = REPO / "scenes" / "dual_cell.yaml"
@@ -33,7 +33,7 @@ def res(cell):
 
 
 def _robots(cell):
-    from casp_twin.placement import _cached_robot
+    from casp_twin.placement.search import _cached_robot
 
     return {pl.name: _cached_robot(pl) for pl in cell.robots}
 
@@ -88,7 +88,7 @@ def test_load_points_paths_branches_and_time_base(cell, res):
     pin - half the jaw's 0.20 m clamping length), robot_1 2 cm down over 120 s, robot_2 turning
     3 deg about the beam's axis over 90 s and then holding (the common time base), one IK
     branch each, joint steps <= 5 deg; the reference point above a slot crossing."""
-    from casp_twin.ik import LABELS
+    from casp_twin.kernels.ik import LABELS
 
     b = res.best
     robots = _robots(cell)
@@ -130,7 +130,7 @@ def test_no_collision_under_pybullet(cell, res):
     """PyBullet closest points (independent of FCL) at common steps 0, 10, 15, 20: the two robots
     keep the clearance; neither comes near the field, the fixture, the beam or the other robot's
     grip pin; each robot's own pin is near only its jaw."""
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
 
     b = res.best
     m = load_motion(BEAM)
@@ -300,7 +300,7 @@ def test_cli_place(capsys):
 def test_facing_robot_frames():
     """robot_2 across the field, turned 180 deg, the set-up turned 90 deg: each robot's TCP,
     its wrench and its ArmLoad in its own base frame by hand (the file's axes are robot_1's)."""
-    from casp_twin.cell import Cell
+    from casp_twin.models.cell import Cell
 
     data = yaml.safe_load(CELL.read_text())
     data["robots"][1]["base"] = {"xyz_m": [3.5, 3.3, 0.0], "yaw_deg": 180.0}
@@ -329,7 +329,7 @@ def test_short_pin_collides_and_pybullet_agrees(cell):
     """A 0.20 m pin puts robot_1's TCP 0.10 m above the beam's top face, its jaw's mouth 0.05 m
     into the beam: every placement that carries the loads is rejected at the start, and PyBullet
     finds robot_1's tool inside the beam's box for the closest one."""
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     d = _data()
     d["two_robot"]["robot_1"]["grip"]["length_m"] = 0.20

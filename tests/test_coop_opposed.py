@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import yaml
 
-from casp_twin.cell import load_cell
-from casp_twin.coop.place_opposed import format_opposed, place_opposed, to_placement
 from casp_twin.errors import InputError
-from casp_twin.motion import Motion, load_motion
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import Motion, load_motion
+from casp_twin.placement.opposed import format_opposed, place_opposed, to_placement
 
 REPO = Path(__file__).resolve().parents[1]
 CELL = REPO / "scenes" / "dual_cell.yaml"
@@ -45,7 +45,7 @@ def res(cell):
 
 
 def _robots(cell):
-    from casp_twin.placement import _cached_robot
+    from casp_twin.placement.search import _cached_robot
 
     return {pl.name: _cached_robot(pl) for pl in cell.robots}
 
@@ -98,8 +98,8 @@ def test_geometry_branches_steps_and_pybullet(cell, res):
     axes facing each other; robot_2 travels 0.10 m away from robot_1, robot_1 holds still; one
     IK branch each (batch IK of the FK poses), joint steps <= 5 deg; at five steps the robots
     keep the 0.02 m clearance from each other, the field and the specimen (jaw excepted)."""
-    from casp_twin.ik import LABELS
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
+    from casp_twin.kernels.ik import LABELS
 
     b = res.best
     r1, r2 = b.parts
@@ -199,7 +199,7 @@ def test_facing_robots_frames():
     """robot_2 across the field, turned 180 deg: the load frame is robot_2's (base x = -cell x),
     so [0, -90, 0] turned by yaw -90 puts the axis along cell y; FK puts robot_2's tool z
     along -y (toward robot_1), robot_1's along +y; robot_2 pulls +26 kN along cell y."""
-    from casp_twin.cell import Cell
+    from casp_twin.models.cell import Cell
 
     data = yaml.safe_load(CELL.read_text())
     data["robots"][1]["base"] = {"xyz_m": [3.5, 3.3, 0.0], "yaw_deg": 180.0}
@@ -222,7 +222,7 @@ def test_swap_role_is_the_same_test(cell):
     """The suggestion's role swap (robot_1 runs the pull, robot_2 resists) is the same test:
     the load frame turned 180 deg about x into robot_1's base frame, the same specimen, the
     same wrenches in the cell, the same margins (A1 of both robots, the same lever)."""
-    from casp_twin.coop.place_opposed import swap_role
+    from casp_twin.placement.opposed import swap_role
 
     m = Motion.from_dict(_small(grid_m=0.5), source="s.yaml")
     m1 = swap_role(m, cell, "robot_1")

@@ -13,10 +13,10 @@ import pytest
 import yaml
 from scipy.optimize import linprog
 
-from casp_twin.cell import load_cell
-from casp_twin.coop.place import place_shared
 from casp_twin.errors import InputError
-from casp_twin.motion import Motion, load_motion
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import Motion, load_motion
+from casp_twin.placement.shared import place_shared
 
 REPO = Path(__file__).resolve().parents[1]
 CELL = REPO / "scenes" / "dual_cell.yaml"
@@ -36,13 +36,13 @@ def res(shared_placement):
 
 
 def _robots(cell):
-    from casp_twin.placement import _cached_robot
+    from casp_twin.placement.search import _cached_robot
 
     return {pl.name: _cached_robot(pl) for pl in cell.robots}
 
 
 def test_60kN_infeasible_alone_feasible_shared(cell, res):
-    from casp_twin.placement import place
+    from casp_twin.placement.search import place
 
     alone = place(cell, load_motion(ALONE), top_k=1, fallbacks=False, collision=False)
     assert not alone.feasible
@@ -66,7 +66,7 @@ def test_60kN_infeasible_alone_feasible_shared(cell, res):
 def test_geometry_yoke_branches_and_joint_steps(cell, res):
     """FK of both joint paths puts the TCPs on the yoke's grip points at every step, on one
     branch each, joint steps <= 5 deg, and the fixture on a slot crossing below the load point."""
-    from casp_twin.ik import LABELS
+    from casp_twin.kernels.ik import LABELS
 
     robots = _robots(cell)
     b = res.best
@@ -130,8 +130,8 @@ def test_split_against_independent_linprog(cell, res):
     b = res.best
     # the required wrench by hand: the 61 kN termination value up (cell +z) plus the 50 kg yoke
     w_load = np.array([0, 0, 61000.0 + 50 * G, 0, 0, 0])
-    from casp_twin.coop.split import adjoint_to
-    from casp_twin.statics import wrench_margin
+    from casp_twin.kernels.statics import wrench_margin
+    from casp_twin.placement.split import adjoint_to
 
     for k in (0, 37, 100):
         p_load = b.load_point + np.array([0, 0, 0.001 * k])
@@ -152,7 +152,7 @@ def test_split_against_independent_linprog(cell, res):
             assert np.all(tau <= r.tau_max + 1e-6) and np.all(tau >= r.tau_min - 1e-6)
         np.testing.assert_allclose(tot, w_load, atol=1e-3)
         # the screening's cheap upper bound (LP duality) is never below the LP's value
-        from casp_twin.coop.place import _upper_bound
+        from casp_twin.placement.shared import _upper_bound
 
         ub = 0.0
         for p in b.parts:
@@ -168,8 +168,8 @@ def test_no_collision_under_pybullet(cell, res):
     """PyBullet closest points (an engine independent of FCL): robot-robot, each robot
     against the field, the fixture and the specimen, at every step (the specimen and the
     fixture as the placement's world has them)."""
-    from casp_twin.fixture_world import SPECIMEN_DIAMETER
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
+    from casp_twin.procedure.fixture_world import SPECIMEN_DIAMETER
 
     b = res.best
     m = load_motion(SHARED)
@@ -353,7 +353,7 @@ def test_narrow_yoke_collides_and_pybullet_agrees(cell):
     """A 0.3 m yoke puts the two wrists into each other: every placement that may carry the
     load is rejected, and PyBullet finds the two robots of the best one closer than the
     clearance at the step the FCL check names."""
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     d = _data()
     d["two_robot"]["yoke"]["span_m"] = 0.3
@@ -376,7 +376,7 @@ def test_narrow_yoke_collides_and_pybullet_agrees(cell):
 def test_facing_robots_frames(cell):
     """robot_2 across the field, turned 180 deg (facing robot_1's side): the grip points, the
     TCP orientation and the split still hold in the cell frame (FK and the independent LP)."""
-    from casp_twin.cell import Cell
+    from casp_twin.models.cell import Cell
 
     data = yaml.safe_load(CELL.read_text())
     data["robots"][1]["base"] = {"xyz_m": [3.5, 3.3, 0.0], "yaw_deg": 180.0}
@@ -403,7 +403,7 @@ def test_facing_robots_frames(cell):
 def _solver_everywhere(cell, c, w_load, p_load):
     """The split of candidate ``c`` recomputed with scipy's linprog at every step (no
     certified bases): what place_shared gave before the certificate."""
-    from casp_twin.coop.split import RobotStatics, optimal_split
+    from casp_twin.placement.split import RobotStatics, optimal_split
 
     robots = _robots(cell)
     rob = []
@@ -417,7 +417,7 @@ def _solver_everywhere(cell, c, w_load, p_load):
 
 
 def test_certified_split_equals_the_solver_at_every_step(cell, res):
-    """place_shared answers most steps by certified LP bases (casp_twin.coop.split._certify):
+    """place_shared answers most steps by certified LP bases (casp_twin.placement.split._certify):
     each robot's margin at every step, the limiting joints and the start wrenches it prints
     equal the LP solved at every step, for the best placement and an alternative."""
     w_load = np.asarray(res.required)
@@ -439,7 +439,7 @@ def test_batched_collision_check_equals_the_full_check(cell, res):
     """path_collision_shared with the batched pre-pass (in env_world, or in the world itself)
     gives the full step-by-step check's answer, and leaves the world's allowed list as it was: None on the placed paths; the same first violation on paths that collide
     part way (robot_2's A2 turned by up to 40 deg: its arm reaches the specimen)."""
-    from casp_twin.coop.place import path_collision_shared, shared_world
+    from casp_twin.placement.shared import path_collision_shared, shared_world
 
     b = res.best
     robots = _robots(cell)

@@ -1,4 +1,4 @@
-"""Prioritised planning of both robots (casp_twin/coop/plan.py): the common-instant
+"""Prioritised planning of both robots (casp_twin/procedure/sync.py): the common-instant
 densification, seeded start/goal pairs planned and re-checked by FCL's plain distance on every
 pair (no bounds, the reference path of the collision module), and a known collision found."""
 
@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casp_twin.cell import load_cell
+from casp_twin.models.cell import load_cell
 
 CELL = Path(__file__).resolve().parents[1] / "scenes" / "dual_cell.yaml"
 
 
 @pytest.fixture(scope="module")
 def world():
-    from casp_twin.collision import CollisionWorld
-    from casp_twin.placement import _cached_robot
+    from casp_twin.engines.collision import CollisionWorld
+    from casp_twin.placement.search import _cached_robot
 
     cell = load_cell(CELL)
     robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
@@ -28,7 +28,7 @@ def world():
 def test_sync_checkpoints_common_fraction():
     """Between consecutive samples both robots advance by the same fraction, no joint of
     either by more than 1 deg; every input sample is kept."""
-    from casp_twin.coop.plan import sync_checkpoints
+    from casp_twin.procedure.sync import sync_checkpoints
 
     rng = np.random.default_rng(3)
     Qa = np.cumsum(rng.normal(0, 0.03, (20, 6)), axis=0)
@@ -49,8 +49,8 @@ def test_seeded_pairs_planned_and_rechecked(world):
     """Two seeded start/goal pairs (both robots moving, TCPs in the shared workspace):
     planned prioritised, every path re-checked densely with the other robot where the plan
     had it, by FCL's distance on every pair (brute_force_valid)."""
-    from casp_twin.coop.plan import plan_pair, random_pairs
-    from casp_twin.planning import densify
+    from casp_twin.engines.planning import densify
+    from casp_twin.procedure.sync import plan_pair, random_pairs
 
     cell, w = world
     a, b = cell.robot_names[:2]
@@ -70,7 +70,7 @@ def test_seeded_pairs_planned_and_rechecked(world):
 
 
 def test_bench_pairs_small(world):
-    from casp_twin.coop.plan import bench_pairs
+    from casp_twin.procedure.sync import bench_pairs
 
     cell, _ = world
     r = bench_pairs(cell, n=2, seed=5)
@@ -82,7 +82,7 @@ def test_sync_check_finds_the_robots_meeting(world):
     are free, the common-instant check names a robot_1 - robot_2 pair in between; the same
     motion of robot_2 beside robot_1 at home is free (the check sees the time, not just the
     end points). The meeting configuration is found by a seeded search."""
-    from casp_twin.coop.plan import sync_check
+    from casp_twin.procedure.sync import sync_check
 
     cell, w = world
     a, b = cell.robot_names[:2]

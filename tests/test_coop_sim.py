@@ -2,9 +2,9 @@
 
 Inputs from real code paths (contract 6 of the two-robot plan, until the two-robot dry run
 exists): the shared placement of scenes/motions/tensile_60kN_shared.yaml
-(:func:`casp_twin.coop.place.place_shared`, split fixed at 50/50), turned into a
-:class:`casp_twin.coop.common.TwoRobotPlacement` by :func:`shared_plan` below, and per robot a
-clamp dwell, the load phase (:func:`casp_twin.timing.time_motion`) and a release dwell, all on one
+(:func:`casp_twin.placement.shared.place_shared`, split fixed at 50/50), turned into a
+:class:`casp_twin.models.setup.TwoRobotPlacement` by :func:`shared_plan` below, and per robot a
+clamp dwell, the load phase (:func:`casp_twin.engines.timing.time_motion`) and a release dwell, all on one
 clock. References: the static model ``g + J^T w`` for half the force (numpy kinematics), the
 specimen law evaluated by hand at the simulated elongation, the series-spring equation with the
 compliance from the numpy Jacobian, and the fracture time derived from the timed load path.
@@ -37,8 +37,8 @@ def _T(R, p):
 def shared_plan(cell, motion, res):
     """The TwoRobotPlacement of a shared placement result (what coopdry's shared_to_placement
     will provide; this builder is the tests' own, geometry ASSUMPTIONS as in coop.md contract 1)."""
-    from casp_twin.coop.common import ArmLoad, Body, Grip, TwoRobotPlacement
-    from casp_twin.timing import LoadComponent, components_from_motion
+    from casp_twin.engines.timing import LoadComponent, components_from_motion
+    from casp_twin.models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
 
     c = res.best or res.closest
     names = tuple(p.robot for p in c.parts)
@@ -83,7 +83,7 @@ def shared_plan(cell, motion, res):
 
 def shared_trajs(cell, robots, plan, load_length=None, dwell=0.048):
     """Per robot: clamp dwell, load phase (time_motion), release dwell, on one clock."""
-    from casp_twin.timing import (
+    from casp_twin.engines.timing import (
         DryRunTrajectory,
         LoadComponent,
         TimingLimits,
@@ -113,11 +113,11 @@ LOAD_LEN_OPPOSED = 3.5e-3  # [m]: the robots are softer across their reach (x) t
 
 @pytest.fixture(scope="module")
 def shared_run(tmp_path_factory):
-    from casp_twin.cell import load_cell
-    from casp_twin.coop.place import place_shared
-    from casp_twin.motion import load_motion
-    from casp_twin.robot import robot_for_placement
-    from casp_twin.sim.material import parse_material
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.material import parse_material
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.placement.shared import place_shared
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
 
@@ -241,7 +241,7 @@ def test_each_robot_carries_half_the_force_and_the_sum_is_the_law(shared_run):
 
 def _hold_like(q, ph):
     """A robot standing still at ``q`` through the other robot's load phase ``ph`` (same samples)."""
-    from casp_twin.timing import TimedPhase
+    from casp_twin.engines.timing import TimedPhase
 
     Q = np.tile(np.asarray(q, float), (ph.t.size, 1))
     return TimedPhase(phase="load", t=ph.t.copy(), q=Q, qd=0 * Q, qdd=0 * Q, s=ph.s.copy(), sd=ph.sd.copy(), kind="hold")
@@ -250,7 +250,7 @@ def _hold_like(q, ph):
 def _pad_load(ph, ref):
     """A load phase ``ph`` held at its end pose, still loaded, until ``ref`` ends (coop/common.py:
     the shorter load holds its end on the common time base)."""
-    from casp_twin.timing import TimedPhase
+    from casp_twin.engines.timing import TimedPhase
 
     n = ref.t.size - ph.t.size
     if n <= 0:
@@ -264,7 +264,7 @@ def _pad_load(ph, ref):
 def _two_trajs(robots, parts, comps, dwell=0.012):
     """clamp, load, release per robot on one clock; a robot without components holds through
     the other's load phase."""
-    from casp_twin.timing import DryRunTrajectory, TimingLimits, hold_phase, time_motion
+    from casp_twin.engines.timing import DryRunTrajectory, TimingLimits, hold_phase, time_motion
 
     loads = {}
     for p, cs in zip(parts, comps, strict=True):
@@ -287,10 +287,10 @@ def _two_trajs(robots, parts, comps, dwell=0.012):
 def opposed_run(shared_run, tmp_path_factory):
     """Mode opposed on the shared placement's two grips (1 m apart along cell x): the specimen
     (the test curve) between the two TCPs, robot_2 pulls along +x, robot_1 holds still."""
-    from casp_twin.coop.common import ArmLoad, TwoRobotPlacement
+    from casp_twin.engines.timing import LoadComponent
+    from casp_twin.models.setup import ArmLoad, TwoRobotPlacement
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
-    from casp_twin.timing import LoadComponent
 
     cell, m, robots, plan, _, _, _ = shared_run
     u = np.array([1.0, 0.0, 0.0])
@@ -340,11 +340,11 @@ def independent_run(shared_run, tmp_path_factory):
     """Mode independent on the shared placement's grips: robot_1 pulls up, robot_2 moves along
     +x, each with its planned nominal wrench (no specimen law for a component). robot_2's path
     has a force set (not judged on a nominal wrench) and a distance set at 0.45 of its length."""
-    from casp_twin.coop.common import ArmLoad, TwoRobotPlacement
-    from casp_twin.motion import Criterion
+    from casp_twin.engines.timing import LoadComponent, components_from_motion
+    from casp_twin.models.motion import Criterion
+    from casp_twin.models.setup import ArmLoad, TwoRobotPlacement
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
-    from casp_twin.timing import LoadComponent, components_from_motion
 
     cell, m, robots, plan, _, _, _ = shared_run
     v = m.load_paths[0].velocity
@@ -402,10 +402,10 @@ def test_shared_60kN_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     has travelled 44.389 mm + c * 46.14 kN (c its compliance along the pull with the optimal
     split's shares, numpy Jacobians); the fracture set fires at the first 0.1 s step past that
     travel. About 20 s of CPU (placement at 1 mm steps, 600 s of load at 0.1 s)."""
-    from casp_twin.cell import load_cell
-    from casp_twin.coop.place import place_shared
-    from casp_twin.motion import load_motion
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.placement.shared import place_shared
     from casp_twin.sim.compliance import compliance
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
@@ -461,10 +461,10 @@ def test_shared_60kN_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
 def test_contacts_with_bodies_not_gripped_are_reported(shared_run, tmp_path):
     """Two boxes around robot_2's jaw at its start pose: the one it grips (``gripped_by``) is no
     contact, the other one is, named with bodies, links and time (PyBullet, every step)."""
-    from casp_twin.coop.common import Body
+    from casp_twin.engines.timing import DryRunTrajectory, hold_phase
+    from casp_twin.models.setup import Body
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
-    from casp_twin.timing import DryRunTrajectory, hold_phase
 
     cell, m, robots, plan, _, _, _ = shared_run
     T2 = plan.parts[1].T_cell_start
@@ -521,9 +521,9 @@ def test_robot_robot_contact_is_reported_once(shared_run, tmp_path):
     """Both TCPs at one point between the grips (IK of each robot, its own branch; robot_2's A1
     limit rules out the load point itself): the two tools overlap; the contact is reported with
     both robots named, each link pair once (not once per robot)."""
+    from casp_twin.engines.timing import DryRunTrajectory, hold_phase
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
-    from casp_twin.timing import DryRunTrajectory, hold_phase
 
     cell, m, robots, plan, _, _, _ = shared_run
     p_meet = 0.3 * plan.parts[0].T_cell_start[:3, 3] + 0.7 * plan.parts[1].T_cell_start[:3, 3]
@@ -551,10 +551,10 @@ def test_opposed_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     d0 = 8 mm, L0 = 0.2 m between the grippers: peak R_m A = 25.635 kN; fracture at
     (A + 0.8 R_m / E) L0 = 44.389 mm, reached when the grips' relative travel is that plus
     (c_1 + c_2) 0.8 R_m A (both robots in series, numpy Jacobians at the last step before it)."""
-    from casp_twin.cell import load_cell
-    from casp_twin.coop.place_opposed import place_opposed, to_placement
-    from casp_twin.motion import load_motion
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.placement.opposed import place_opposed, to_placement
     from casp_twin.sim.compliance import axial_compliance
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
@@ -595,10 +595,10 @@ def test_independent_example_not_simulated_margins_as_placed(tmp_path):
     not simulated; under the nominal wrenches each robot's minimum margin is the placement's;
     robot_2's 1.5 kN*m about its tool axis is 1500 / 3500 of A6's limit; its angle set (3 deg,
     the end of its 90 s path) ends both robots at the next 0.1 s step."""
-    from casp_twin.cell import load_cell
-    from casp_twin.coop.place_independent import place_independent, to_placement
-    from casp_twin.motion import load_motion
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.placement.independent import place_independent, to_placement
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
 

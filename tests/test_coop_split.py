@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from casp_twin.coop.split import (
+from casp_twin.placement.split import (
     RobotStatics,
     SplitBases,
     adjoint_to,

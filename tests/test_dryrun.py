@@ -24,7 +24,7 @@ def run(case_study_run):
 
 
 def _csv(out):
-    from casp_twin.export import read_trajectory_csv
+    from casp_twin.outputs.export import read_trajectory_csv
 
     return read_trajectory_csv(out / "trajectory.csv")
 
@@ -91,13 +91,13 @@ def test_trajectory_phases_and_speed_from_csv(run):
     # A, B, C continuous (unwrapped): no sample-to-sample jump, the home pose at B = 90 included
     assert np.abs(np.diff(d["tcp"][:, 3:], axis=0)).max() < 3.0
     # home at both ends
-    from casp_twin.cell import load_cell
+    from casp_twin.models.cell import load_cell
 
     home = load_cell(CELL).robot(pl["robot"]).home_q
     np.testing.assert_allclose(d["q"][0], home, atol=1e-8)
     np.testing.assert_allclose(d["q"][-1], home, atol=1e-8)
     # joint limits on the samples: velocity from the file's positions
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.robot import robot_for_placement
 
     r = robot_for_placement(load_cell(CELL).robot(pl["robot"]))
     assert np.all(d["q"] >= r.lower - 1e-8) and np.all(d["q"] <= r.upper + 1e-8)
@@ -170,8 +170,8 @@ def test_jaw_never_penetrates_specimen_or_fixture(run):
     exempt); between two load samples the TCP moves < 1e-4 m, far less than every clearance."""
     import pybullet as p
 
-    from casp_twin.cell import load_cell
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
+    from casp_twin.models.cell import load_cell
 
     rc, out = run
     meta = json.loads((out / "trajectory.json").read_text())["meta"]["scene"]
@@ -235,8 +235,8 @@ def _pybullet_check(out, cell_file):
     the specimen too, except for the jaw link (the jaw test above checks it)."""
     import pybullet as p
 
-    from casp_twin.cell import load_cell
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
+    from casp_twin.models.cell import load_cell
 
     meta = json.loads((out / "trajectory.json").read_text())["meta"]["scene"]
     name = meta["robot"]
@@ -273,9 +273,9 @@ def _pybullet_check(out, cell_file):
 def test_fcl_recheck_of_every_sample(run):
     """The same trajectory, every sample, through FCL worlds built here (self-collision
     included): nothing exempt on approach and retreat, only the jaw-specimen pair elsewhere."""
-    from casp_twin.cell import load_cell
-    from casp_twin.collision import CollisionWorld
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.engines.collision import CollisionWorld
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.robot import robot_for_placement
 
     rc, out = run
     meta = json.loads((out / "trajectory.json").read_text())["meta"]["scene"]
@@ -301,7 +301,7 @@ def test_fcl_recheck_of_every_sample(run):
 
 
 def test_krl_start_axes_match_placement(run):
-    from casp_twin.export import parse_krl_dat
+    from casp_twin.outputs.export import parse_krl_dat
 
     rc, out = run
     pl = json.loads((out / "placement.json").read_text())
@@ -322,7 +322,7 @@ def test_krl_start_axes_match_placement(run):
 
 
 def test_preview_html_offline(run):
-    from casp_twin.preview import external_urls
+    from casp_twin.engines.preview import external_urls
 
     rc, out = run
     html = (out / "preview.html").read_text()
@@ -331,7 +331,7 @@ def test_preview_html_offline(run):
 
 
 def test_preview_cli_from_run(run, tmp_path, capsys):
-    from casp_twin.preview import external_urls
+    from casp_twin.engines.preview import external_urls
 
     rc, out = run
     f = tmp_path / "p.html"
@@ -362,9 +362,9 @@ def test_infeasible_motion_exits_1_with_reason(tmp_path, capsys):
     rep = (tmp_path / "report.md").read_text()
     assert rep.splitlines()[2].startswith("**NO-GO**: no feasible placement")
     # the same suggestions as casp place (same options), and none that collides called feasible
-    from casp_twin.cell import load_cell
-    from casp_twin.motion import load_motion
-    from casp_twin.placement import place
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.placement.search import place
 
     pr = place(load_cell(CELL), load_motion(ROOT / "scenes" / "motions" / "tensile_60kN.yaml"), snap=True)
     lines = [ln for ln in rep.splitlines() if ln[:1].isdigit() and ". [" in ln]
@@ -381,7 +381,7 @@ def test_infeasible_motion_exits_1_with_reason(tmp_path, capsys):
 
 
 def test_planning_failure_is_reported(tmp_path, monkeypatch, capsys):
-    import casp_twin.planning as planning
+    import casp_twin.engines.planning as planning
     from casp_twin.errors import PlanningError
 
     def fail(*a, **k):
@@ -449,7 +449,7 @@ def test_blocking_robot_makes_ompl_plan(tmp_path, capsys):
     tj = json.loads((out / "trajectory.json").read_text())
     assert tj["meta"]["scene"]["robot"] == "robot_1"
     np.testing.assert_allclose(tj["meta"]["scene"]["q"]["robot_2"], np.radians([-150, -30, 30, 0, 0, 0]))
-    from casp_twin.export import parse_krl_dat
+    from casp_twin.outputs.export import parse_krl_dat
 
     assert sum(1 for k in parse_krl_dat(out / "casp_dryrun.dat") if k.startswith("XAP")) >= 3  # via waypoints
     _pybullet_check(out, cell)
@@ -458,10 +458,10 @@ def test_blocking_robot_makes_ompl_plan(tmp_path, capsys):
 def test_placement_file_is_reverified(tmp_path):
     """--placement FILE: a casp place --json result is re-verified for the motion (not trusted),
     and a file for another motion, a tampered q_start or an infeasible placement is refused."""
-    from casp_twin.cell import load_cell
     from casp_twin.dryrun import DryRunOptions, _placement_from_file, slot_coordinates
-    from casp_twin.motion import load_motion
-    from casp_twin.placement import evaluate_start
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.placement.search import evaluate_start
 
     cell, motion = load_cell(CELL), load_motion(TENSILE)
     c = evaluate_start(cell, motion, "robot_1", (0.50, 1.56, 1.30))[0]
@@ -516,11 +516,11 @@ def test_open_jaw_opening_and_the_old_straight_approach():
     approach world (nothing exempt) now rejects; the dry run plans home -> pre-position instead."""
     from dataclasses import replace
 
-    from casp_twin.cell import load_cell
-    from casp_twin.fixture_world import fixture_world, jaw_specimen_check
-    from casp_twin.motion import load_motion
-    from casp_twin.placement import place
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.placement.search import place
+    from casp_twin.procedure.fixture_world import fixture_world, jaw_specimen_check
 
     cell, motion = load_cell(CELL), load_motion(TENSILE)
     c = place(cell, motion, snap=True, top_k=1).best
@@ -549,7 +549,7 @@ def test_open_jaw_opening_and_the_old_straight_approach():
 def test_cli_placement_options_reach_the_search(tmp_path, monkeypatch, capsys):
     """--prefer, --safety, --robot and --no-snap reach the placement search as casp place's
     options (the search itself is tested in test_placement.py); its answer is the run's."""
-    import casp_twin.placement as placement
+    import casp_twin.placement.search as placement
 
     seen = {}
 

@@ -1,4 +1,4 @@
-"""Exports (casp_twin.export): CSV/JSON columns against PyBullet's FK, KRL structure and values."""
+"""Exports (casp_twin.outputs.export): CSV/JSON columns against PyBullet's FK, KRL structure and values."""
 
 import dataclasses
 import json
@@ -9,9 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
+from casp_twin.engines.timing import (
+    DryRunTrajectory,
+    LoadComponent,
+    TimedPhase,
+    TimingLimits,
+    time_joint_path,
+    time_load_path,
+)
 from casp_twin.errors import InputError
-from casp_twin.export import (
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.motion import load_motion
+from casp_twin.models.poses import abc_to_matrix, matrix_to_abc, pose_matrix
+from casp_twin.models.robot import robot_for_placement
+from casp_twin.outputs.export import (
     CSV_COLUMNS,
     KrlIO,
     KrlLoad,
@@ -29,17 +40,6 @@ from casp_twin.export import (
     write_krl_program,
     write_trajectory_csv,
     write_trajectory_json,
-)
-from casp_twin.motion import load_motion
-from casp_twin.poses import abc_to_matrix, matrix_to_abc, pose_matrix
-from casp_twin.robot import robot_for_placement
-from casp_twin.timing import (
-    DryRunTrajectory,
-    LoadComponent,
-    TimedPhase,
-    TimingLimits,
-    time_joint_path,
-    time_load_path,
 )
 
 MOTIONS = Path(__file__).resolve().parent.parent / "scenes" / "motions"
@@ -63,7 +63,7 @@ def setup():
 
 
 def test_csv_columns_and_values_against_pybullet(setup, tmp_path):
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     robot, lim, T, q0, home, mid, a, ld, r, tr = setup
     p = write_trajectory_csv(tmp_path / "trajectory.csv", robot, tr)
@@ -111,7 +111,7 @@ def test_json_matches_csv(setup, tmp_path):
 def test_load_phase_decimation_and_full_rate(setup, tmp_path):
     """--period: the load phase written every 0.12 s (10 samples) plus its last sample, the
     other phases at every 12 ms sample; None writes every sample; CSV and JSON hold the same rows."""
-    from casp_twin.export import export_rows
+    from casp_twin.outputs.export import export_rows
 
     robot, lim, T, q0, home, mid, a, ld, r, tr = setup
     rows = export_rows(tr, 0.12)
@@ -139,8 +139,8 @@ def test_abc_unwrapped_through_b90_and_a180():
     """A, B, C continuous where the principal triple flips (B through +-90 deg) or wraps (A, C
     through +-180 deg), and every unwrapped triple still gives the same rotation matrix
     (scipy's Euler conversion, R = Rz(A) Ry(B) Rx(C))."""
-    from casp_twin.export import unwrap_abc
-    from casp_twin.poses import matrix_to_abc
+    from casp_twin.models.poses import matrix_to_abc
+    from casp_twin.outputs.export import unwrap_abc
 
     k = np.linspace(0, 1, 201)
     cases = [
@@ -516,7 +516,7 @@ def test_krl_program_errors(setup, phased):
 
 def test_krl_rotary_and_errors(setup, tmp_path):
     robot, lim, T, q0, home, *_ = setup
-    from casp_twin.poses import abc_to_matrix as R_abc
+    from casp_twin.models.poses import abc_to_matrix as R_abc
 
     poses = []
     for a in (0.0, 120.0, 240.0):  # 240 deg about base z: needs intermediate poses
@@ -554,7 +554,7 @@ def test_krl_circ_renders_aux_and_end(setup):
     """A hand-made program with a CIRC: 'CIRC AUX, END', both FRAME points declared, the aux
     point on the arc (a quarter circle of 100 mm radius about base z through (0.5, 1.56))."""
     robot, lim, T, q0, *_ = setup
-    from casp_twin.export import KrlProgram, krl_tool
+    from casp_twin.outputs.export import KrlProgram, krl_tool
 
     def at(deg):
         Tk = T.copy()

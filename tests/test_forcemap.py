@@ -1,4 +1,4 @@
-"""Force-torque maps (casp_twin.forcemap, mapspec, fast slices): stored values against the
+"""Force-torque maps (casp_twin.forcemap.store, mapspec, fast slices): stored values against the
 kernels, nearest neighbours against brute force, kill -9 / Ctrl-C and resume against an
 uninterrupted build (checksum), a reader during a build, and every error path."""
 
@@ -20,19 +20,19 @@ from conftest import ROOT, TITAN_AVAILABLE
 
 from casp_twin.cli import main
 from casp_twin.errors import InputError
-from casp_twin.forcemap import (
+from casp_twin.forcemap.heatmap import slice_extent
+from casp_twin.forcemap.slices import compute_slice
+from casp_twin.forcemap.spec import load_map_spec
+from casp_twin.forcemap.store import (
     ForceMap,
     build_map,
     build_slice_map,
     rotation_angle_deg,
     slice_from_map,
 )
-from casp_twin.heatmap import slice_extent
-from casp_twin.ik import LABELS
-from casp_twin.mapspec import load_map_spec
-from casp_twin.poses import matrix_to_abc, pose_matrix
-from casp_twin.slices import compute_slice
-from casp_twin.statics import COMPONENTS
+from casp_twin.kernels.ik import LABELS
+from casp_twin.kernels.statics import COMPONENTS
+from casp_twin.models.poses import matrix_to_abc, pose_matrix
 
 pytestmark = pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled kr1000_titan missing")
 
@@ -53,7 +53,7 @@ filters:
 
 @pytest.fixture(scope="module")
 def titan():
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     return load_robot("kr1000_titan")
 
@@ -103,9 +103,9 @@ def decode_map(path: Path):
 
 def brute_slice(robot, z, abc, component, step, extent, branches=None):
     """The slice the plain way: IK of every grid point, every collision-free configuration
-    (all of them checked, casp_twin.collision.ConfigFilter), full capacity of every allowed
+    (all of them checked, casp_twin.engines.collision.ConfigFilter), full capacity of every allowed
     branch, best branch per point (first branch code on ties)."""
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     n = int(np.floor(extent / step + 1e-9))
     xs = np.arange(-n, n + 1) * step
@@ -166,7 +166,8 @@ def test_slice_into_map_equals_slice(titan, tmp_path):
     step = 0.08
     ext = slice_extent(titan, ABC, "reach", step)
     out = tmp_path / "slice.sqlite"
-    sl = compute_slice(titan, 1.30, ABC, "fz+", step=step, extent=ext, into=out, workers=1)
+    build_slice_map(titan, out, 1.30, ABC, step=step, extent=ext, workers=1)
+    sl = compute_slice(titan, 1.30, ABC, "fz+", step=step, extent=ext, workers=1)
     with ForceMap.open(out, robot=titan) as fm:
         assert fm.complete
         sm = slice_from_map(fm, 1.30, ABC, "fz+")
@@ -261,7 +262,7 @@ def test_range_equals_brute_force(small_map):
 
 def _build_cmd(spec: Path, out: Path, unit_size: int = 150, workers: int = 2) -> list[str]:
     code = (
-        "import sys; from casp_twin.mapspec import load_map_spec; from casp_twin.forcemap import build_map; "
+        "import sys; from casp_twin.forcemap.spec import load_map_spec; from casp_twin.forcemap.store import build_map; "
         f"build_map(load_map_spec({str(spec)!r}), {str(out)!r}, workers={workers}, unit_size={unit_size})"
     )
     return [sys.executable, "-c", code]
@@ -382,7 +383,7 @@ def test_open_recovers_a_log_left_by_a_killed_build(tmp_path, small_map, monkeyp
     reads again; where it may not, the error stays. Fails before the fix (InputError)."""
     import sqlite3
 
-    from casp_twin import forcemap as fmod
+    from casp_twin.forcemap import store as fmod
 
     path = tmp_path / "m.sqlite"
     shutil.copy(small_map[1], path)
@@ -467,7 +468,7 @@ def test_reader_while_build_writes(tmp_path):
 
 
 def test_corrupt_foreign_wrong_version_other_robot(tmp_path, small_map, titan):
-    from casp_twin.robot import Payload
+    from casp_twin.models.robot import Payload
 
     _, out, _ = small_map
     junk = tmp_path / "junk.sqlite"
@@ -509,7 +510,7 @@ def test_corrupt_foreign_wrong_version_other_robot(tmp_path, small_map, titan):
     weak = titan.with_efforts(scale=(0.9,) * 6)
     with pytest.raises(InputError, match="built for another calibration"):
         ForceMap.open(out, robot=weak)
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     kr800 = load_robot(str(ROOT / "urdf" / "kr800_r2800_2" / "kr800_r2800_2.urdf"))
     with pytest.raises(InputError, match="built for another URDF"):
@@ -521,7 +522,7 @@ def test_corrupt_foreign_wrong_version_other_robot(tmp_path, small_map, titan):
 
 
 def test_resume_with_another_spec_or_robot_is_refused(tmp_path, small_map, titan):
-    from casp_twin.robot import Payload
+    from casp_twin.models.robot import Payload
 
     _, out, _ = small_map
     other = load_map_spec(write_spec(tmp_path / "o.yaml", step=0.2))
@@ -667,7 +668,7 @@ def test_cli_build_query_heatmap(tmp_path, titan, capsys):
     T = np.array([pose_matrix([x, y, 1.2], ABC) for x, y in pts])
     qs, ok = titan.ik_batch(T)
     ok &= ~(np.arange(8)[None, :] & 1).astype(bool)  # the spec's overhead filter
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     ok = ConfigFilter(titan).mask(qs, ok)  # the build drops colliding configurations
     assert (ok != ConfigFilter(titan, margin=1e9).mask(qs, ok)).any()  # it did drop some here
@@ -780,7 +781,7 @@ def test_readers_equal_schema1_golden(tmp_path, titan):
 
 
 def test_units_in_flight_are_bounded(small_map):
-    from casp_twin.forcemap import PREFETCH
+    from casp_twin.forcemap.store import PREFETCH
 
     _, _, rep = small_map  # 2 workers, 36 units
     assert rep.units_total == 36
@@ -804,7 +805,7 @@ def test_schema1_file_is_refused_clearly(tmp_path):
 
 
 def test_second_build_of_the_same_map_is_refused(tmp_path, capsys):
-    from casp_twin.forcemap import _BuildLock
+    from casp_twin.forcemap.store import _BuildLock
 
     spec = write_spec(tmp_path / "s.yaml", step=0.3)
     out = tmp_path / "m.sqlite"
@@ -877,7 +878,7 @@ def test_readers_of_a_partial_map_say_so(partial_map, tmp_path, capsys):
     assert main(["map", "heatmap", str(out), "--z", "0.8", "--abc", "-90,0,180", "--out", str(png)]) == 0
     assert "incomplete: 5 of" in capsys.readouterr().err
     # while a build holds the map, readers name it
-    from casp_twin.forcemap import _BuildLock
+    from casp_twin.forcemap.store import _BuildLock
 
     lock = _BuildLock(out).acquire()
     try:
@@ -897,9 +898,9 @@ def test_readers_of_a_partial_map_say_so(partial_map, tmp_path, capsys):
 
 
 def test_place_from_a_partial_map_says_so(tmp_path, capsys):
-    from casp_twin.cell import load_cell
-    from casp_twin.mapspec import MapSpec
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.forcemap.spec import MapSpec
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.robot import robot_for_placement
 
     cell_file = ROOT / "scenes" / "dual_cell.yaml"
     robot = robot_for_placement(load_cell(cell_file).robot("robot_1"))
@@ -918,7 +919,7 @@ def test_place_from_a_partial_map_says_so(tmp_path, capsys):
 def test_resume_of_a_read_only_partial_map(partial_map, tmp_path, monkeypatch, capsys):
     import shutil
 
-    import casp_twin.forcemap as fmod
+    import casp_twin.forcemap.store as fmod
 
     spec_path, src = partial_map
     d = tmp_path / "ro"
@@ -1061,7 +1062,7 @@ def test_allow_large_and_bounds_that_need_the_robot(tmp_path, titan, capsys):
 def test_disk_full_mid_build_then_resume(tmp_path, monkeypatch, capsys, reference_checksum):
     """A full disk (simulated: SQLite's max_page_count) stops the build with one line, keeps the
     finished units, and the same build completes it later to the uninterrupted content."""
-    import casp_twin.forcemap as fmod
+    import casp_twin.forcemap.store as fmod
 
     spec = write_spec(tmp_path / "s.yaml", step=0.1)
     out = tmp_path / "full.sqlite"

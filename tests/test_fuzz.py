@@ -130,7 +130,7 @@ def _one_line(e: InputError) -> None:
 
 
 def check_cell(doc) -> str:
-    from casp_twin.cell import Cell, check_cell_models
+    from casp_twin.models.cell import Cell, check_cell_models
 
     try:
         cell = Cell.from_dict(doc, "fuzz.yaml")
@@ -142,7 +142,7 @@ def check_cell(doc) -> str:
 
 
 def check_motion(doc) -> str:
-    from casp_twin.motion import Motion
+    from casp_twin.models.motion import Motion
 
     try:
         m = Motion.from_dict(doc, "fuzz.yaml")
@@ -154,8 +154,8 @@ def check_motion(doc) -> str:
 
 
 def check_yaml_text(text: str, tmpdir: Path) -> str:
-    from casp_twin.cell import load_cell
-    from casp_twin.motion import load_motion
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
 
     f = tmpdir / "doc.yaml"
     f.write_text(text, encoding="utf-8")
@@ -171,8 +171,8 @@ def check_yaml_text(text: str, tmpdir: Path) -> str:
 
 
 def check_spec(doc, tmpdir: Path) -> str:
-    from casp_twin.heatmap import load_slice_spec
-    from casp_twin.mapspec import load_map_spec
+    from casp_twin.forcemap.heatmap import load_slice_spec
+    from casp_twin.forcemap.spec import load_map_spec
 
     # the specs name ../dual_cell.yaml: put the file where that resolves to the bundled cell
     d = tmpdir / "maps"
@@ -236,7 +236,7 @@ def csv_docs(draw) -> str:
 
 
 def check_csv(text: str, robot, tmpdir: Path) -> str:
-    from casp_twin.calibration import read_measurements
+    from casp_twin.models.calibration import read_measurements
 
     f = tmpdir / "m.csv"
     try:
@@ -386,7 +386,7 @@ def _tmp(factory) -> Path:
 
 
 def _kr800():
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     return load_robot(KR800)
 

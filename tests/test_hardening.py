@@ -75,7 +75,7 @@ def test_program_name_cannot_delete_outside_out(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["../x", "a/b", "..", ".hidden", "", "x" * 65, "a..b", "a\\b", "a\x00b"])
 def test_file_names_from_input_are_plain(name):
-    from casp_twin.outputs import check_file_name
+    from casp_twin.outputs.files import check_file_name
 
     with pytest.raises(InputError, match="--program must be a plain file name"):
         check_file_name(name, "--program")
@@ -94,7 +94,7 @@ def test_dryrun_refuses_a_users_directory(tmp_path, capsys):
 
 
 def test_run_dir_marker_reuse_force_and_stale_files(tmp_path):
-    from casp_twin.outputs import MARKER, OutputError, RunDir
+    from casp_twin.outputs.files import MARKER, OutputError, RunDir
 
     out = tmp_path / "run"
     with RunDir(out, ("a.txt", "old.src")) as rd:
@@ -130,7 +130,7 @@ def test_run_dir_marker_reuse_force_and_stale_files(tmp_path):
 
 def test_two_dry_runs_into_one_directory(tmp_path, capsys):
     """Before: nothing kept a second run out of a directory another run was writing."""
-    from casp_twin.outputs import RunDir
+    from casp_twin.outputs.files import RunDir
 
     out = tmp_path / "out"
     with RunDir(out, ("report.md",), command="casp dryrun"):  # a first run holds the directory
@@ -143,11 +143,11 @@ def test_two_dry_runs_into_one_directory(tmp_path, capsys):
 
 
 def test_lock_is_exclusive_across_processes(tmp_path):
-    from casp_twin.outputs import OutputError, RunDir
+    from casp_twin.outputs.files import OutputError, RunDir
 
     out = tmp_path / "out"
     code = (
-        "import sys, time; from casp_twin.outputs import RunDir; "
+        "import sys, time; from casp_twin.outputs.files import RunDir; "
         f"rd = RunDir({str(out)!r}, ('x',)); rd.open(); print('locked', flush=True); time.sleep(30)"
     )
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
@@ -169,7 +169,7 @@ def test_interrupted_write_keeps_the_old_file(tmp_path):
     """Before: write_csv opened the final name and a Ctrl-C left a truncated CSV there."""
     import numpy as np
 
-    from casp_twin.heatmap import write_csv
+    from casp_twin.forcemap.heatmap import write_csv
 
     class Boom:
         def __getitem__(self, k):
@@ -196,7 +196,7 @@ def test_interrupted_write_keeps_the_old_file(tmp_path):
 def test_disk_full_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch):
     """Before: the static HTML was written with Path.write_text: a full disk was a traceback
     and a truncated page under the final name."""
-    import casp_twin.outputs as outputs
+    import casp_twin.outputs.files as outputs
 
     real_open = open
 
@@ -230,7 +230,7 @@ def test_disk_full_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch)
 )
 def test_heatmap_output_checked_before_work(tmp_path, capsys, monkeypatch, extra, needle):
     """Before: the slice was computed first, then savefig raised a traceback."""
-    import casp_twin.slices as slices
+    import casp_twin.forcemap.slices as slices
 
     monkeypatch.setattr(slices, "compute_slice", lambda *a, **k: pytest.fail("computed before the output check"))
     argv = ["map", "heatmap", FIG3] + [a.format(tmp=tmp_path) for a in extra]
@@ -252,7 +252,7 @@ def test_other_outputs_checked_before_work(tmp_path, capsys):
 
 
 def test_atomic_helpers(tmp_path):
-    from casp_twin.outputs import OutputError, atomic_open, atomic_path, atomic_write_text
+    from casp_twin.outputs.files import OutputError, atomic_open, atomic_path, atomic_write_text
 
     p = tmp_path / "a.txt"
     atomic_write_text(p, "one")
@@ -280,8 +280,8 @@ def _laughs(levels: int) -> str:
 def test_billion_laughs_refused(tmp_path):
     """Before: a 9-level alias bomb hung `casp place --motion` (schema walk over 9^9 nodes);
     a 6-level one (531,441 nodes) loaded and was walked in full."""
-    from casp_twin.cell import read_yaml_file
-    from casp_twin.motion import load_motion
+    from casp_twin.models.cell import read_yaml_file
+    from casp_twin.models.motion import load_motion
 
     for levels in (6, 9):
         f = tmp_path / f"laughs{levels}.yaml"
@@ -300,7 +300,7 @@ def test_billion_laughs_refused(tmp_path):
 
 def test_cell_bounds_at_parse_time(tmp_path):
     """Before: field length 1e300 loaded and ended in a numpy traceback in placement."""
-    from casp_twin.cell import load_cell
+    from casp_twin.models.cell import load_cell
 
     d = _cell_dict()
     d["field"]["length_m"] = 1e300
@@ -330,7 +330,7 @@ def test_cell_bounds_at_parse_time(tmp_path):
 def test_motion_bounds_at_parse_time(tmp_path, path, value, needle):
     """Before: each of these loaded; 1e-300 mm/min made the dry run's timing allocate without
     end, a [1, 9] m interval made placement try 160 heights."""
-    from casp_twin.motion import load_motion
+    from casp_twin.models.motion import load_motion
 
     d = _motion_dict()
     node = d
@@ -342,7 +342,7 @@ def test_motion_bounds_at_parse_time(tmp_path, path, value, needle):
 
 
 def test_many_load_paths_refused(tmp_path):
-    from casp_twin.motion import load_motion
+    from casp_twin.models.motion import load_motion
 
     d = _motion_dict()
     d["load_paths"] = d["load_paths"] * 9
@@ -373,7 +373,7 @@ def test_cli_bounds_before_work(capsys, argv, needle):
 
 
 def test_strict_json():
-    from casp_twin.outputs import dumps_strict
+    from casp_twin.outputs.files import dumps_strict
 
     s = dumps_strict({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -float("inf")}})
     doc = json.loads(s, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
@@ -458,7 +458,7 @@ class _Page(html.parser.HTMLParser):
 
 @pytest.fixture(scope="module")
 def evil_page(tmp_path_factory):
-    from casp_twin.preview import recording_visualizer, write_static_html
+    from casp_twin.engines.preview import recording_visualizer, write_static_html
 
     p = tmp_path_factory.mktemp("html") / "preview.html"
     write_static_html(p, recording_visualizer(), title=f"casp-twin dry run: {EVIL}")
@@ -581,7 +581,7 @@ def test_argument_with_control_characters_is_one_printable_line(capsys):
 
 def test_map_spec_exclude_entry_not_text(tmp_path):
     """Found by tools/fuzz.py: filters.exclude: [{a: 1}] was a TypeError (unhashable dict)."""
-    from casp_twin.mapspec import load_map_spec
+    from casp_twin.forcemap.spec import load_map_spec
 
     (tmp_path / "maps").mkdir()
     d = yaml.safe_load((ROOT / "scenes" / "maps" / "workspace.yaml").read_text())
@@ -598,11 +598,11 @@ def test_setup_sheet_shows_a_dollar_name_as_text(tmp_path):
     import math
     from types import SimpleNamespace
 
-    from casp_twin.cell import load_cell
-    from casp_twin.motion import load_motion
-    from casp_twin.poses import pose_matrix
-    from casp_twin.robot import robot_for_placement
-    from casp_twin.setup_sheet import write_setup_sheet
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.poses import pose_matrix
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.outputs.setup_sheet import write_setup_sheet
 
     cell = load_cell(CELL)
     robot = robot_for_placement(cell.robot("robot_1"))
@@ -618,7 +618,7 @@ def test_setup_sheet_shows_a_dollar_name_as_text(tmp_path):
 def test_simulate_waits_for_no_dry_run(tmp_path, capsys):
     """`casp simulate --run DIR` adds files to a dry run's directory: not while a dry run
     writes there."""
-    from casp_twin.outputs import RunDir
+    from casp_twin.outputs.files import RunDir
 
     out = tmp_path / "out"
     with RunDir(out, ("report.md",), command="casp dryrun"):
@@ -630,7 +630,7 @@ def test_heatmap_grid_bound_and_its_override(tmp_path, capsys, monkeypatch):
     """--step finer than the documented grid bound is exit 2 naming --allow-large; with it the
     bound is the larger one (the slice itself is not computed here)."""
     import casp_twin.cli as cli
-    import casp_twin.slices as slices
+    import casp_twin.forcemap.slices as slices
 
     def stop(*a, **k):
         raise RuntimeError("computed")
@@ -649,8 +649,8 @@ def test_heatmap_grid_bound_and_its_override(tmp_path, capsys, monkeypatch):
 def test_pybullet_banner_stays_out_of_the_output():
     """PyBullet's C library writes "pybullet build time: ..." to stderr at the first connect of
     a process: noise between a command's progress lines. The twin connects with stderr pointed
-    at /dev/null (casp_twin.twin._connect_direct). Fails before the fix: stderr held the banner."""
-    code = "from casp_twin.twin import Twin\nt = Twin()\nt.close()\nimport sys\nprint('ok')\nprint('err', file=sys.stderr)\n"
+    at /dev/null (casp_twin.engines.twin._connect_direct). Fails before the fix: stderr held the banner."""
+    code = "from casp_twin.engines.twin import Twin\nt = Twin()\nt.close()\nimport sys\nprint('ok')\nprint('err', file=sys.stderr)\n"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert (r.stdout, r.stderr) == ("ok\n", "err\n")

@@ -12,10 +12,10 @@ from conftest import ROOT, TITAN_AVAILABLE
 
 from casp_twin.cli import main
 from casp_twin.errors import InputError
-from casp_twin.heatmap import load_slice_spec, slice_extent, tool_direction
-from casp_twin.ik import LABELS
-from casp_twin.poses import pose_matrix
-from casp_twin.slices import compute_slice
+from casp_twin.forcemap.heatmap import load_slice_spec, slice_extent, tool_direction
+from casp_twin.forcemap.slices import compute_slice
+from casp_twin.kernels.ik import LABELS
+from casp_twin.models.poses import pose_matrix
 
 pytestmark = pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled kr1000_titan missing")
 
@@ -38,7 +38,7 @@ def read_csv(path):
 
 @pytest.fixture(scope="module")
 def titan():
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     return load_robot("kr1000_titan")
 
@@ -111,7 +111,7 @@ def test_collision_excluded_points_by_hand(base_run, titan, reference):
     """A point marked ``collision``: the IK reaches it, and FCL on every pair (the plain path)
     finds every one of its configurations inside the limits closer than 0.02 m to the robot's
     own links, the floor or the field. Its neighbours marked reachable have a free one."""
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     _, rows = base_run
     cell, name = load_slice_spec(SPEC).load_cell()

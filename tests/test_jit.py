@@ -1,4 +1,4 @@
-"""The compiled kernels (casp_twin._jit_kernels) against the numpy reference, side by side on
+"""The compiled kernels (casp_twin.kernels._jit_kernels) against the numpy reference, side by side on
 seeded configurations of the three bundled URDFs (titan, KR 800, KR 560), and the backend
 rules (small batches, forced numpy, numba missing, worker processes, read-only cache).
 
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from conftest import KR560, KR800, TITAN_AVAILABLE
 
-from casp_twin import _jit
-from casp_twin import ik as _ik
-from casp_twin import kinematics as kin
-from casp_twin.robot import Payload, load_robot
+from casp_twin.kernels import _jit
+from casp_twin.kernels import ik as _ik
+from casp_twin.kernels import kinematics as kin
+from casp_twin.models.robot import Payload, load_robot
 
 pytestmark = pytest.mark.skipif(not _jit.available(), reason="numba not installed")
 
@@ -161,7 +161,7 @@ def test_ik_matches_numpy(case):
 
 def test_threads_give_the_same_bits():
     """The thread-pool split and the one-thread run compute identical arrays."""
-    from casp_twin import _jit_kernels as K
+    from casp_twin.kernels import _jit_kernels as K
 
     robot = load_robot(KR800)
     q = np.random.default_rng(3).uniform(robot.lower, robot.upper, size=(5000, 6))
@@ -235,7 +235,7 @@ def test_forked_worker_runs_the_kernels_on_its_own_thread():
 def test_no_writable_cache_compiles_without_cache(monkeypatch):
     """numba raises RuntimeError at decoration when it finds no cache directory; the kernels
     then compile without a disk cache instead of failing the import."""
-    from casp_twin import _jit_kernels as K
+    from casp_twin.kernels import _jit_kernels as K
 
     calls = []
     real = K.njit
@@ -258,7 +258,7 @@ def test_no_writable_cache_compiles_without_cache(monkeypatch):
 
 def test_slice_component_kernel_matches_numpy(case):
     """slices._component_capacity (one component or one wrench direction) on both backends."""
-    from casp_twin.slices import _component_capacity
+    from casp_twin.forcemap.slices import _component_capacity
 
     robot, q, _ = case
     for k in (2, 9, np.array([0.3, -0.2, 0.9, 0.0, 0.1, 0.0])):
@@ -278,7 +278,7 @@ def test_slice_component_kernel_matches_numpy(case):
 def test_extreme_eigenvalues_both_solvers():
     """The in-kernel eigen solver (Laguerre on the tridiagonal form, and the QL method it
     falls back to) against LAPACK on random and clustered spectra of 6x6 J J^T."""
-    from casp_twin import _jit_kernels as K
+    from casp_twin.kernels import _jit_kernels as K
 
     rng = np.random.default_rng(9)
     spectra = [rng.uniform(0, 1, 6) * 10.0 ** rng.uniform(-6, 2) for _ in range(300)]

@@ -15,12 +15,12 @@ import pytest
 from scipy.optimize import linprog, minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from casp_twin import kinematics as kin
 from casp_twin.errors import InputError, ModelError, NotOPWError
-from casp_twin.ik import LABELS
-from casp_twin.robot import Payload, load_robot
-from casp_twin.statics import COMPONENTS
-from casp_twin.urdf import make_transform, parse_urdf
+from casp_twin.kernels import kinematics as kin
+from casp_twin.kernels.ik import LABELS
+from casp_twin.kernels.statics import COMPONENTS
+from casp_twin.models.robot import Payload, load_robot
+from casp_twin.models.urdf import make_transform, parse_urdf
 
 REPO = Path(__file__).resolve().parent.parent
 KR800 = REPO / "urdf" / "kr800_r2800_2" / "kr800_r2800_2.urdf"
@@ -416,7 +416,7 @@ def test_public_kernels_validate_q():
     from conftest import KR800
 
     from casp_twin.errors import InputError
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     r = load_robot(KR800)
     with pytest.raises(InputError, match=r"q\[2\] must be a finite number"):

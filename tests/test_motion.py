@@ -1,4 +1,4 @@
-"""Tests for casp_twin.motion: the example motions, units, the schema and every error path."""
+"""Tests for casp_twin.models.motion: the example motions, units, the schema and every error path."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from casp_twin.errors import InputError
-from casp_twin.motion import SCHEMA_PATH, Motion, load_motion, parse_quantity
+from casp_twin.models.motion import SCHEMA_PATH, Motion, load_motion, parse_quantity
 
 REPO = Path(__file__).resolve().parent.parent
 MOTIONS = REPO / "scenes" / "motions"

@@ -1,4 +1,4 @@
-"""Tests for casp_twin.placement and ``casp place``.
+"""Tests for casp_twin.placement.search and ``casp place``.
 
 Every returned placement is re-verified here independently of the placement code: the path is
 rebuilt by hand from the motion, FK of every stored configuration must give that path, IK must
@@ -18,15 +18,15 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
 from casp_twin.cli import main
 from casp_twin.errors import InputError
-from casp_twin.ik import LABELS
-from casp_twin.motion import load_motion
-from casp_twin.placement import evaluate_start, make_schedule, place
-from casp_twin.poses import abc_to_matrix
-from casp_twin.robot import robot_for_placement
-from casp_twin.statics import COMPONENTS
+from casp_twin.kernels.ik import LABELS
+from casp_twin.kernels.statics import COMPONENTS
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.motion import load_motion
+from casp_twin.models.poses import abc_to_matrix
+from casp_twin.models.robot import robot_for_placement
+from casp_twin.placement.search import evaluate_start, make_schedule, place
 
 REPO = Path(__file__).resolve().parent.parent
 MOTIONS = REPO / "scenes" / "motions"
@@ -293,7 +293,7 @@ def test_safety_factor(cell, tensile, tensile_result):
 
 
 def test_prebuilt_map(tmp_path, cell, robots, tensile, tensile_result):
-    from casp_twin.forcemap import ForceMap, build_slice_map
+    from casp_twin.forcemap.store import ForceMap, build_slice_map
 
     path = tmp_path / "slice.sqlite"
     build_slice_map(robots["robot_1"], path, 1.30, (-90, 0, 180), step=0.05, workers=1)
@@ -314,7 +314,7 @@ def test_prebuilt_map(tmp_path, cell, robots, tensile, tensile_result):
         place(cell, load_motion(MOTIONS / "bending.yaml"), force_map=path)
     import yaml
 
-    from casp_twin.cell import Cell
+    from casp_twin.models.cell import Cell
 
     data = yaml.safe_load(BUNDLED_CELL.read_text())
     data["robots"][0]["tool"]["mass_kg"] = 200
@@ -378,7 +378,7 @@ def test_cli_place_table_and_exit_codes(capsys, tmp_path):
 
 def _hand_world(cell, robots, motion, c, margin=0.02):
     """The fixture world rebuilt by hand from the motion and the candidate (not fixture_world)."""
-    from casp_twin.collision import CollisionWorld
+    from casp_twin.engines.collision import CollisionWorld
 
     fx, fy = c.fixture_point
     h = motion.fixture.height
@@ -395,7 +395,7 @@ def _hand_world(cell, robots, motion, c, margin=0.02):
 
 
 def test_case_study_unchanged_and_collision_free(cell, robots, tensile, tensile_result):
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
 
     res = tensile_result
     off = place(cell, tensile, collision=False)
@@ -481,8 +481,8 @@ def test_required_load_includes_termination_values():
     whole vector; components without a criterion stay nominal."""
     from dataclasses import replace
 
-    from casp_twin.motion import Criterion, load_motion
-    from casp_twin.placement import make_schedule, required_wrench
+    from casp_twin.models.motion import Criterion, load_motion
+    from casp_twin.placement.search import make_schedule, required_wrench
 
     m = load_motion(MOTIONS / "tensile_25kN.yaml")
     np.testing.assert_allclose(required_wrench(m.load_paths[0]), [0, 0, -26000, 0, 0, 0])

@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
-from casp_twin.collision import CollisionWorld
+from casp_twin.engines.collision import CollisionWorld
+from casp_twin.engines.planning import PLANNERS, densify, path_clearance, plan_joint_path
+from casp_twin.engines.twin import FIELD, Twin
 from casp_twin.errors import InputError, PlanningError
-from casp_twin.planning import PLANNERS, densify, path_clearance, plan_joint_path
-from casp_twin.poses import pose_matrix
-from casp_twin.twin import FIELD, Twin
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.poses import pose_matrix
 
 FIXTURE = ((2.0, 0.76, 0.3), (0.4, 0.4, 0.6))
 # a 2 m pillar on the field that the straight joint segment home -> case-study start sweeps
@@ -164,7 +164,7 @@ def test_coarse_ompl_paths_are_rejected_not_returned(world, home, q_case, monkey
     """With OMPL's own motion checks made far too coarse (one check per 4 rad), the paths it
     finds sweep through the pillar; the dense re-validation rejects them and plans again with
     a finer resolution: what comes back (if anything) is collision-free."""
-    import casp_twin.planning as planning
+    import casp_twin.engines.planning as planning
 
     monkeypatch.setattr(planning, "OMPL_SEGMENT", 4.0)
     robot = world._entry("robot_1").robot

@@ -1,4 +1,4 @@
-"""Preview (casp_twin.preview): the static HTML written headless with no external URL, its
+"""Preview (casp_twin.engines.preview): the static HTML written headless with no external URL, its
 scene decoded and checked against the cell and PyBullet, the live server bound to 127.0.0.1."""
 
 import base64
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import umsgpack
 
-from casp_twin import preview as pv
-from casp_twin.cell import BUNDLED_CELL, load_cell
+from casp_twin.engines import preview as pv
 from casp_twin.errors import CaspError, InputError
-from casp_twin.robot import load_robot, robot_for_placement
-from casp_twin.urdf import make_transform
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.robot import load_robot, robot_for_placement
+from casp_twin.models.urdf import make_transform
 
 KR800 = str(Path(__file__).resolve().parent.parent / "urdf" / "kr800_r2800_2" / "kr800_r2800_2.urdf")
 
@@ -89,7 +89,7 @@ def test_static_html_headless_self_contained(cell, robots, tmp_path):
 
 
 def test_link_poses_against_pybullet(cell, robots):
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     r = robots["robot_1"]
     q = np.array([0.4, -1.2, 1.9, 0.3, 0.8, -0.6])
@@ -143,7 +143,7 @@ def test_preview_timeline_compresses_load():
 
 
 def test_unsupported_mesh_format(tmp_path):
-    from casp_twin.urdf import Geometry
+    from casp_twin.models.urdf import Geometry
 
     with pytest.raises(InputError, match="not supported by the preview"):
         pv._geometry(Geometry("mesh", (str(tmp_path / "a.ply"), (1, 1, 1)), np.eye(4)))
@@ -191,7 +191,7 @@ def test_live_server_binds_localhost(cell, robots):
 def _case_scene(cell, robots):
     """The case study's scene: robot_1 at the paper's start point (base (0.50, 1.56, 1.30) m
     = cell (2.00, 0.76, 1.30) m), a 25 kN pull upwards, a 12 mm specimen."""
-    from casp_twin.poses import pose_matrix
+    from casp_twin.models.poses import pose_matrix
 
     T = cell.T_cell_base("robot_1") @ pose_matrix((0.50, 1.56, 1.30), (-90, 0, 180))
     q0 = next(q for q, b in robots["robot_1"].ik(pose_matrix((0.50, 1.56, 1.30), (-90, 0, 180))))

@@ -1,4 +1,4 @@
-"""Set-up sheet (casp_twin.setup_sheet): the numbers it prints against hand-derived values
+"""Set-up sheet (casp_twin.outputs.setup_sheet): the numbers it prints against hand-derived values
 for the paper's case-study placement, and the page: one A4 landscape PNG and a one-page PDF."""
 
 import math
@@ -8,11 +8,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
-from casp_twin.motion import load_motion
-from casp_twin.poses import pose_matrix
-from casp_twin.robot import robot_for_placement
-from casp_twin.setup_sheet import slot_number, write_setup_sheet
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.motion import load_motion
+from casp_twin.models.poses import pose_matrix
+from casp_twin.models.robot import robot_for_placement
+from casp_twin.outputs.setup_sheet import slot_number, write_setup_sheet
 
 MOTIONS = Path(__file__).resolve().parent.parent / "scenes" / "motions"
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casp_twin.robot import load_robot
-from casp_twin.twin import Twin
+from casp_twin.engines.twin import Twin
+from casp_twin.models.robot import load_robot
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared" / "robots"

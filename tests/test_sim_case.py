@@ -48,8 +48,8 @@ def test_case_study_simulation_outputs(case_study_run):
 def test_simulated_torques_match_the_static_model(case_study_run):
     """At test speed the torques the simulation applied equal g + c + J^T w (numpy kernels) with
     the wrench the F/T sensor measured, within 1 % of each joint's torque."""
-    from casp_twin.cell import load_cell
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.robot import robot_for_placement
 
     _, out = case_study_run
     rows = [r for r in _rows(out) if r["phase"] == "load"]
@@ -73,18 +73,18 @@ def test_simulate_run_reruns_only_the_simulation(tmp_path, capsys):
     motion files): the simulation's files and the report section, nothing else touched."""
     import yaml
 
-    from casp_twin.cell import load_cell
-    from casp_twin.export import write_trajectory_json
-    from casp_twin.motion import load_motion
-    from casp_twin.poses import pose_matrix
-    from casp_twin.robot import robot_for_placement
-    from casp_twin.timing import (
+    from casp_twin.engines.timing import (
         DryRunTrajectory,
         LoadComponent,
         TimingLimits,
         time_joint_path,
         time_motion,
     )
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.poses import pose_matrix
+    from casp_twin.models.robot import robot_for_placement
+    from casp_twin.outputs.export import write_trajectory_json
 
     motion_file = tmp_path / "spring.yaml"
     motion_file.write_text(yaml.safe_dump({

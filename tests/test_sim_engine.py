@@ -7,21 +7,21 @@ import numpy as np
 import pytest
 from conftest import KR800, ROOT, TITAN_AVAILABLE
 
-from casp_twin.cell import load_cell
-from casp_twin.forcemap import ForceMap
-from casp_twin.motion import Motion
-from casp_twin.poses import pose_matrix
-from casp_twin.robot import load_robot, robot_for_placement
-from casp_twin.sim import SimOptions, phases_from_samples, simulate
-from casp_twin.sim.dynamics import dyn_params, inverse_dynamics, robot_torques
-from casp_twin.timing import (
+from casp_twin.engines.timing import (
     DryRunTrajectory,
     LoadComponent,
     TimingLimits,
     time_joint_path,
     time_motion,
 )
-from casp_twin.twin import PhysicsTwin
+from casp_twin.engines.twin import PhysicsTwin
+from casp_twin.forcemap.store import ForceMap
+from casp_twin.models.cell import load_cell
+from casp_twin.models.motion import Motion
+from casp_twin.models.poses import pose_matrix
+from casp_twin.models.robot import load_robot, robot_for_placement
+from casp_twin.sim import SimOptions, phases_from_samples, simulate
+from casp_twin.sim.dynamics import dyn_params, inverse_dynamics, robot_torques
 
 pytestmark = pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled titan missing")
 CELL = ROOT / "scenes" / "dual_cell.yaml"
@@ -242,7 +242,7 @@ def test_engine_pybullet_heatmap_and_map_equal_numpy(tmp_path, capsys):
 
 
 def test_dry_run_retimes_a_too_fast_approach_and_writes_it(cell, robots, tmp_path):
-    from casp_twin.export import read_trajectory_csv
+    from casp_twin.outputs.export import read_trajectory_csv
     from casp_twin.sim import run_files
 
     r = robots["robot_1"]

@@ -9,10 +9,10 @@ import pytest
 from conftest import TITAN_AVAILABLE
 
 from casp_twin.errors import InputError
-from casp_twin.motion import Criterion
+from casp_twin.models.material import BUNDLED, SpecimenLaw, parse_material
+from casp_twin.models.motion import Criterion
 from casp_twin.sim.compliance import compliance, deflection
 from casp_twin.sim.criteria import CriteriaMonitor, evaluate
-from casp_twin.sim.material import BUNDLED, SpecimenLaw, parse_material
 
 
 # ----------------------------------------------------------------------------- criteria
@@ -133,7 +133,7 @@ def test_material_mapping_and_errors():
 
 
 def test_motion_file_material_block(tmp_path):
-    from casp_twin.motion import load_motion
+    from casp_twin.models.motion import load_motion
 
     src = (__import__("pathlib").Path(__file__).resolve().parent.parent / "scenes" / "motions" / "tensile_25kN.yaml").read_text()
     src = src.replace("  material: steel\n", "  material:\n    base: aluminium\n    tensile: {yield_strength: 240 MPa}\n")
@@ -168,10 +168,10 @@ def test_deflection_hand_case_planar_two_link():
 # ----------------------------------------------------------------------------- dynamics check
 @pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled titan missing")
 def test_fast_trajectory_fails_the_dynamics_check_and_its_retimed_version_passes():
-    from casp_twin.robot import load_robot
+    from casp_twin.engines.timing import TimingLimits, time_joint_path
+    from casp_twin.models.robot import load_robot
     from casp_twin.sim.dynamics import check_dynamics, dyn_params, robot_torques
     from casp_twin.sim.retime import check_and_retime
-    from casp_twin.timing import TimingLimits, time_joint_path
 
     robot = load_robot("kr1000_titan")
     dp = dyn_params(robot)

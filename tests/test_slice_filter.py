@@ -1,5 +1,5 @@
-"""The collision-filtered on-demand slice (casp_twin.slices with the compiled driver
-casp_twin._slice_kernel) against FCL on every configuration (CollisionWorld.brute_force_valid:
+"""The collision-filtered on-demand slice (casp_twin.forcemap.slices with the compiled driver
+casp_twin.kernels._slice_kernel) against FCL on every configuration (CollisionWorld.brute_force_valid:
 no bounds, no lazy branch order), and against the numpy-driven path."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import TITAN_AVAILABLE
 
-from casp_twin import _jit
-from casp_twin.ik import LABELS
-from casp_twin.poses import pose_matrix
-from casp_twin.slices import collision_filter, compute_slice
-from casp_twin.statics import COMPONENTS
+from casp_twin.forcemap.slices import collision_filter, compute_slice
+from casp_twin.kernels import _jit
+from casp_twin.kernels.ik import LABELS
+from casp_twin.kernels.statics import COMPONENTS
+from casp_twin.models.poses import pose_matrix
 
 pytestmark = pytest.mark.skipif(not TITAN_AVAILABLE, reason="bundled kr1000_titan missing")
 
@@ -22,7 +22,7 @@ Z, ABC, COMP, STEP, EXT = 0.45, (0.0, 90.0, 0.0), "fx-", 0.2, 2.2
 
 @pytest.fixture(scope="module")
 def titan():
-    from casp_twin.robot import load_robot
+    from casp_twin.models.robot import load_robot
 
     return load_robot("kr1000_titan")
 
@@ -105,7 +105,7 @@ def test_upper_bound_of_primitive_pairs_against_fcl():
     shape kind back from shape_boxes."""
     import fcl
 
-    from casp_twin import collision_bounds as cb
+    from casp_twin.kernels import collision_bounds as cb
 
     rng = np.random.default_rng(5)
     kinds = {"box": cb._BOX, "cylinder": cb._CYL, "sphere": cb._SPH}

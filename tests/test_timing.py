@@ -1,4 +1,4 @@
-"""Timing (casp_twin.timing): hand-derived jerk-limited durations, limits on the samples from
+"""Timing (casp_twin.engines.timing): hand-derived jerk-limited durations, limits on the samples from
 finite differences, the load path against PyBullet's FK, error paths."""
 
 import math
@@ -6,11 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
-from casp_twin.errors import InfeasibleError, InputError
-from casp_twin.poses import pose_matrix
-from casp_twin.robot import robot_for_placement
-from casp_twin.timing import (
+from casp_twin.engines.timing import (
     DryRunTrajectory,
     TimedPhase,
     TimingLimits,
@@ -18,6 +14,10 @@ from casp_twin.timing import (
     time_joint_path,
     time_load_path,
 )
+from casp_twin.errors import InfeasibleError, InputError
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.poses import pose_matrix
+from casp_twin.models.robot import robot_for_placement
 
 CASE_XYZ = (0.50, 1.56, 1.30)
 CASE_ABC = (-90.0, 0.0, 180.0)
@@ -135,7 +135,7 @@ def test_check_limits_catches_violations(robot, limits):
 
 
 def test_load_path_speed_and_line_against_pybullet(robot, limits, load, start):
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     T, q0, b = start
     dt = limits.period
@@ -162,7 +162,7 @@ def test_load_path_speed_and_line_against_pybullet(robot, limits, load, start):
     np.testing.assert_allclose(v[cruise], V_TEST, rtol=0.01)
     assert P[-1, 2] - T[2, 3] == pytest.approx(0.10 * ks[-1] / (load.q.shape[0] - 1), abs=2e-5)
     # the branch is kept: every sample is the same IK branch's solution of its pose
-    from casp_twin.ik import LABELS
+    from casp_twin.kernels.ik import LABELS
 
     Ts = robot.fk(load.q[::5000], check=False)
     qs, ok = robot.ik_batch(Ts)
@@ -186,7 +186,7 @@ def test_rotary_load_path(robot, limits, start):
     Tq = robot.fk(ph.q, check=False)
     np.testing.assert_allclose(Tq[:, :3, 3], np.tile(T[:3, 3], (ph.q.shape[0], 1)), atol=1e-9)
     # A rotation about base z changes KUKA A only: total 10 deg
-    from casp_twin.poses import matrix_to_abc
+    from casp_twin.models.poses import matrix_to_abc
 
     abc_end = matrix_to_abc(Tq[-1, :3, :3])
     assert (abc_end[0] - CASE_ABC[0]) % 360 == pytest.approx(10.0, abs=1e-6)
@@ -239,8 +239,8 @@ def test_superimposed_motion_from_file(robot, limits, start):
 
     from scipy.spatial.transform import Rotation
 
-    from casp_twin.motion import load_motion
-    from casp_twin.timing import components_from_motion, time_motion
+    from casp_twin.engines.timing import components_from_motion, time_motion
+    from casp_twin.models.motion import load_motion
 
     m = load_motion(Path(__file__).resolve().parent.parent / "scenes" / "motions" / "tension_torsion.yaml")
     comps = components_from_motion(m)
@@ -264,8 +264,8 @@ def test_insertion_line_and_dwells(robot, limits, start):
     its duration the hand formula of the jerk-limited ramp (0.5 m/s^2, 5 m/s^3), the TCP on
     the line (PyBullet FK of the samples), start/end poses and speed as attributes; the
     clamp dwell stands still for whole periods."""
-    from casp_twin.timing import JAW_STATE, PHASES, hold_phase, time_tcp_line
-    from casp_twin.twin import Twin
+    from casp_twin.engines.timing import JAW_STATE, PHASES, hold_phase, time_tcp_line
+    from casp_twin.engines.twin import Twin
 
     T, q, b = start
     T_pre = T.copy()

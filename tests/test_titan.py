@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from casp_twin.cell import BUNDLED_CELL, load_cell
-from casp_twin.poses import pose_matrix
-from casp_twin.robot import load_robot, robot_for_placement
-from casp_twin.slices import compute_slice
+from casp_twin.forcemap.slices import compute_slice
+from casp_twin.models.cell import BUNDLED_CELL, load_cell
+from casp_twin.models.poses import pose_matrix
+from casp_twin.models.robot import load_robot, robot_for_placement
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ def test_figure3_uses_collision_free_configurations_only(titan, fig3):
     path, no bounds), at the 0.02 m clearance; the points where every configuration collides
     lie around the base (inside 1.25 m) and are not drawn as a force. Without the filter the
     peak's configuration is the one the first calibration used: the tool overlaps link_1."""
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     world = ConfigFilter(titan).world
     reach = fig3.branch >= 0
@@ -131,7 +131,7 @@ def test_calibration_reproduces_35kN_on_collision_free_configurations(titan):
     m: its best collision-free configuration (in the dual cell, as scenes/maps/figure3.yaml
     draws it) pulls 35.0 kN; at the first calibration's peak (-0.03, 0.54) m the configurations
     above 34.9 kN all collide."""
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     cell = load_cell(BUNDLED_CELL)
     f = ConfigFilter(titan, cell, "robot_1")

@@ -1,4 +1,4 @@
-"""The numpy kernels against PyBullet (casp_twin.twin): FK, Jacobian and gravity torques.
+"""The numpy kernels against PyBullet (casp_twin.engines.twin): FK, Jacobian and gravity torques.
 
 PyBullet is an independent implementation (Featherstone inverse dynamics, its own URDF
 parser). Every comparison is over 200 seeded random configurations inside the joint limits,
@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casp_twin.cell import Cell, load_cell
+from casp_twin.engines.twin import FIELD, Twin, pybullet_urdf
 from casp_twin.errors import InputError, ModelError
-from casp_twin.robot import Payload, load_robot, robot_for_placement
-from casp_twin.twin import FIELD, Twin, pybullet_urdf
-from casp_twin.urdf import make_transform
+from casp_twin.models.cell import Cell, load_cell
+from casp_twin.models.robot import Payload, load_robot, robot_for_placement
+from casp_twin.models.urdf import make_transform
 
 REPO = Path(__file__).resolve().parent.parent
 KR800 = REPO / "urdf" / "kr800_r2800_2" / "kr800_r2800_2.urdf"

@@ -120,23 +120,23 @@ def main(argv=None) -> int:
         csv_mb = csv.stat().st_size / 1e6 if csv.exists() else 0.0
 
         # the timing kernel alone, on the chosen placement of the last run
-        from casp_twin.export import write_trajectory_csv
-        from casp_twin.timing import (
+        from casp_twin.engines.timing import (
             DryRunTrajectory,
             TimingLimits,
             check_limits,
             components_from_motion,
             time_motion,
         )
+        from casp_twin.outputs.export import write_trajectory_csv
 
         cand = res.placement.best if res.placement is not None else None
         robot = None
         t_load = n_load = t_csv = None
         writers = None
         if cand is not None and res.trajectory is not None:
-            from casp_twin.cell import load_cell
-            from casp_twin.motion import load_motion
-            from casp_twin.robot import robot_for_placement
+            from casp_twin.models.cell import load_cell
+            from casp_twin.models.motion import load_motion
+            from casp_twin.models.robot import robot_for_placement
 
             robot = robot_for_placement(load_cell(CELL).robot(cand.robot))
             lim = TimingLimits.for_robot(robot)
@@ -211,7 +211,7 @@ def _writer_ratios(robot, traj, tmp: Path, rounds: int = 3) -> dict:
     times; the ratios are reference time / vectorised time (medians)."""
     import json as _json
 
-    from casp_twin.export import CSV_COLUMNS, export_rows, tcp_table, write_trajectory_json
+    from casp_twin.outputs.export import CSV_COLUMNS, export_rows, tcp_table, write_trajectory_json
 
     def csv_rows(path):
         tcp = tcp_table(robot, traj.q)
@@ -228,7 +228,7 @@ def _writer_ratios(robot, traj, tmp: Path, rounds: int = 3) -> dict:
                                      "q": np.round(traj.q, 9).tolist(), "xyz": np.round(tcp[:, :3], 9).tolist(),
                                      "abc_deg": np.round(tcp[:, 3:], 6).tolist()}, separators=(",", ":")))
 
-    from casp_twin.export import write_trajectory_csv
+    from casp_twin.outputs.export import write_trajectory_csv
 
     times: dict = {k: [] for k in ("csv", "csv_ref", "json", "json_ref")}
     for _ in range(rounds):

@@ -4,7 +4,7 @@ side in one run on the same seeded configurations.
 
 Methods, each timed in every one of ``--rounds`` interleaved rounds (best round counts):
 
-* ``compiled``: ``Robot.capacity`` on the compiled kernels (casp_twin._jit_kernels), on one
+* ``compiled``: ``Robot.capacity`` on the compiled kernels (casp_twin.kernels._jit_kernels), on one
   thread and on all usable cores (the thread pool);
 * ``numpy``: the same call with the numpy reference (``CASP_TWIN_KERNELS=numpy``), one core;
 * ``pinocchio loop`` (``pinocchio_loop_per_s``): a Python loop, per configuration
@@ -25,7 +25,7 @@ quantities); it is not measured here. Pinocchio is the benchmark-only extra
 IK: ``Robot.ik_batch`` (all 8 branches, turns and limits) compiled vs numpy, with the
 FK(IK) error of the compiled result. Short commands: the CPU time of ``casp ik`` and
 ``casp capacity`` as whole processes (they stay on numpy: batches under
-``casp_twin._jit.MIN_BATCH`` rows).
+``casp_twin.kernels._jit.MIN_BATCH`` rows).
 
 The machine's load average is printed before and after: on a busy machine the absolute
 rates drop, the ratios much less.
@@ -53,10 +53,10 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import benchenv  # noqa: E402
 
-from casp_twin import _jit  # noqa: E402
-from casp_twin import kinematics as K  # noqa: E402
-from casp_twin import statics as S  # noqa: E402
-from casp_twin.robot import load_robot  # noqa: E402
+from casp_twin.kernels import _jit  # noqa: E402
+from casp_twin.kernels import kinematics as K  # noqa: E402
+from casp_twin.kernels import statics as S  # noqa: E402
+from casp_twin.models.robot import load_robot  # noqa: E402
 
 
 def usable_cores() -> int:
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     if not _jit.available():
         print("numba is not installed: nothing compiled to compare", file=sys.stderr)
         return 1
-    from casp_twin import _jit_kernels as JK
+    from casp_twin.kernels import _jit_kernels as JK
 
     robot = load_robot(a.robot)
     rng = np.random.default_rng(a.seed)
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     first_call_s = time.perf_counter() - t0  # load (or compile) of the kernels used here
 
     pin_m = pinocchio_model(robot)
-    from casp_twin.twin import Twin
+    from casp_twin.engines.twin import Twin
 
     twin = Twin()
     twin.add_robot(robot, name="r")
@@ -294,7 +294,7 @@ def main(argv=None) -> int:
         "machine": benchenv.machine(load1_before),
     }
     if not a.no_commands:
-        from casp_twin.poses import matrix_to_abc
+        from casp_twin.models.poses import matrix_to_abc
 
         # a reachable pose: FK of a configuration inside the limits
         q_cmd = np.clip(np.radians([10.0, -80.0, 100.0, 20.0, 40.0, 30.0]), robot.lower, robot.upper)

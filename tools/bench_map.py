@@ -2,7 +2,7 @@
 """Benchmark of the force-torque map (issues 3.7 and 11.3), through the public API and CLI only.
 
 * the on-demand Figure 3 slice (z = 1.30 m, A, B, C = -90, 0, 180 deg, fz+, 1 cm grid) with
-  ``casp_twin.slices.compute_slice`` on ``--workers`` workers (threads; old: processes), against the plain path (IK,
+  ``casp_twin.forcemap.slices.compute_slice`` on ``--workers`` workers (threads; old: processes), against the plain path (IK,
   then the full 12-axis capacity of every branch, one process) on the same grid: time and
   whether the results are identical;
 * map builds of the Figure 3 plane (``scenes/maps/figure3.yaml``, every branch) at 2 cm, 1 cm
@@ -49,13 +49,13 @@ sys.path.insert(0, str(ROOT))
 from benchenv import cpu_model, machine, machine_line  # noqa: E402
 
 from casp_twin import __version__  # noqa: E402
-from casp_twin.forcemap import DEFAULT_UNIT_SIZE, ForceMap  # noqa: E402
-from casp_twin.heatmap import slice_extent  # noqa: E402
-from casp_twin.mapspec import load_map_spec  # noqa: E402
-from casp_twin.poses import pose_matrix  # noqa: E402
-from casp_twin.robot import load_robot  # noqa: E402
-from casp_twin.slices import compute_slice  # noqa: E402
-from casp_twin.statics import COMPONENTS  # noqa: E402
+from casp_twin.forcemap.heatmap import slice_extent  # noqa: E402
+from casp_twin.forcemap.slices import compute_slice  # noqa: E402
+from casp_twin.forcemap.spec import load_map_spec  # noqa: E402
+from casp_twin.forcemap.store import DEFAULT_UNIT_SIZE, ForceMap  # noqa: E402
+from casp_twin.kernels.statics import COMPONENTS  # noqa: E402
+from casp_twin.models.poses import pose_matrix  # noqa: E402
+from casp_twin.models.robot import load_robot  # noqa: E402
 
 ABC = (-90.0, 0.0, 180.0)
 Z = 1.30
@@ -129,7 +129,7 @@ def run_build(spec: Path, out: Path, workers) -> dict:
 def plain_slice(robot, step, extent):
     """The straightforward path: IK of every point, the collision filter on every branch (as
     compute_slice's default), full capacity of every branch."""
-    from casp_twin.collision import ConfigFilter
+    from casp_twin.engines.collision import ConfigFilter
 
     free = ConfigFilter(robot)
     n = int(np.floor(extent / step + 1e-9))
@@ -184,7 +184,7 @@ def _strategy(name: str):
     (``collision_bounds.classify_ref``: every pair one by one, FCL for every configuration
     near contact); ``nofilter`` as new (the caller turns the filter off). Forked workers
     inherit the setting."""
-    from casp_twin import collision_bounds as cb
+    from casp_twin.kernels import collision_bounds as cb
 
     old_env = os.environ.get("CASP_TWIN_SLICE_KERNEL")
     old_cls = cb.classify
@@ -254,7 +254,7 @@ def main(argv=None) -> int:
         strat[f"slice_cpu_ratio_{st}_vs_{main_st}"] = float(np.median(cpus[st])) / strat["slice_cpu_s"]
     if "old" in slices:
         # bit for bit only on one kernel backend: the old driver runs batches under
-        # casp_twin._jit.MIN_BATCH rows (grid edges) on numpy, which rounds differently
+        # casp_twin.kernels._jit.MIN_BATCH rows (grid edges) on numpy, which rounds differently
         o = slices["old"]
         strat["slice_identical_to_old"] = bool(all(np.array_equal(getattr(o, f), getattr(sl, f))
                                                    for f in ("value", "branch", "limiting", "excluded"))

@@ -1,7 +1,7 @@
 """Benchmark: placement time of the paper's case study (tensile_25kN on the dual cell).
 
-Times the public API ``casp_twin.placement.place`` on demand and with a prebuilt force-torque
-map (built once here with ``casp_twin.forcemap.build_slice_map`` unless ``--map`` names one),
+Times the public API ``casp_twin.placement.search.place`` on demand and with a prebuilt force-torque
+map (built once here with ``casp_twin.forcemap.store.build_slice_map`` unless ``--map`` names one),
 cold (first call in the process: robot models and IK set-up included) and warm (median and p95
 of ``--repeat`` calls). Accuracy next to time: the best minimum margin of each mode and the
 paper's start point. Target (issue 4): on-demand placement <= 1 s on 2 cores.
@@ -18,7 +18,7 @@ with a fixed 50/50 split; modes opposed and independent once their placement mod
 timed like the case study in this process (cold, median, p95 of ``--repeat``) and as a whole
 ``casp place`` process (CPU and wall, median of ``--process-rounds``), each next to the
 one-robot case study (ratio). Then the planning of 50 seeded two-robot start/goal pairs
-(target 100 %, median <= 1 s), when ``casp_twin.coop.plan.bench_pairs`` exists.
+(target 100 %, median <= 1 s), when ``casp_twin.procedure.sync.bench_pairs`` exists.
 
     python tools/bench_place.py [--repeat 5] [--map-step 0.02] [--map MAP] [--no-profile]
         [--no-two-robot] [--process-rounds 3] [--no-planning] [--pairs 50] [--json]
@@ -45,9 +45,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from benchenv import load_average, machine, machine_line  # noqa: E402
 
-from casp_twin.cell import BUNDLED_CELL, load_cell  # noqa: E402
-from casp_twin.motion import load_motion  # noqa: E402
-from casp_twin.placement import evaluate_start, place  # noqa: E402
+from casp_twin.models.cell import BUNDLED_CELL, load_cell  # noqa: E402
+from casp_twin.models.motion import load_motion  # noqa: E402
+from casp_twin.placement.search import evaluate_start, place  # noqa: E402
 
 TARGET_S = 1.0
 COMMAND_TARGET_CPU_S = 1.5  # issue 11.4: the whole `casp place` process
@@ -63,13 +63,13 @@ CLI_TOP = 5  # `casp place --top` default
 #: ``edit``: fields merged into the motion's YAML (the process run gets a temporary copy).
 #: A case whose module or function does not exist yet is skipped with a note.
 TWO_ROBOT_CASES = [
-    {"key": "shared", "label": "shared, optimal split", "module": "casp_twin.coop.place", "function": "place_shared",
+    {"key": "shared", "label": "shared, optimal split", "module": "casp_twin.placement.shared", "function": "place_shared",
      "mode": "shared", "motion": "tensile_60kN_shared.yaml", "edit": None},
-    {"key": "shared_5050", "label": "shared, fixed 50/50", "module": "casp_twin.coop.place", "function": "place_shared",
+    {"key": "shared_5050", "label": "shared, fixed 50/50", "module": "casp_twin.placement.shared", "function": "place_shared",
      "mode": "shared", "motion": "tensile_60kN_shared.yaml", "edit": {"two_robot": {"split": [0.5, 0.5]}}},
-    {"key": "opposed", "label": "opposed", "module": "casp_twin.coop.place_opposed", "function": "place_opposed",
+    {"key": "opposed", "label": "opposed", "module": "casp_twin.placement.opposed", "function": "place_opposed",
      "mode": "opposed", "motion": None, "edit": None},
-    {"key": "independent", "label": "independent", "module": "casp_twin.coop.place_independent",
+    {"key": "independent", "label": "independent", "module": "casp_twin.placement.independent",
      "function": "place_independent", "mode": "independent", "motion": None, "edit": None},
 ]
 HEAVY = ("meshcat", "matplotlib", "pybullet", "ompl", "fcl", "ruckig", "scipy", "trimesh")
@@ -89,7 +89,7 @@ def process_profile(motion_path: str, rounds: int = 3) -> dict:
     """Interpreter / imports / whole-command CPU of `casp place`, interleaved over ``rounds``."""
     py = sys.executable
     cmd = ["-m", "casp_twin.cli", "place", "--cell", str(BUNDLED_CELL), "--motion", motion_path]
-    imports = "import casp_twin.cli, casp_twin.cell, casp_twin.motion, casp_twin.placement"
+    imports = "import casp_twin.cli, casp_twin.models.cell, casp_twin.models.motion, casp_twin.placement.search"
     probe = ("import sys, contextlib, io\nfrom casp_twin.cli import main\n"
              "with contextlib.redirect_stdout(io.StringIO()):\n    main(sys.argv[1:])\n"
              f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))")
@@ -175,7 +175,7 @@ def two_robot_bench(cell, case: dict, repeat: int, rounds: int, tmpdir: Path) ->
 
     import yaml
 
-    from casp_twin.motion import Motion
+    from casp_twin.models.motion import Motion
 
     try:
         fn = getattr(importlib.import_module(case["module"]), case["function"], None)
@@ -212,18 +212,18 @@ def two_robot_bench(cell, case: dict, repeat: int, rounds: int, tmpdir: Path) ->
 
 
 def planning_hook(cell, n: int) -> tuple[dict | None, str]:
-    """``casp_twin.coop.plan.bench_pairs`` on ``n`` seeded two-robot start/goal pairs, or
+    """``casp_twin.procedure.sync.bench_pairs`` on ``n`` seeded two-robot start/goal pairs, or
     (None, why not) while two-robot planning is not built."""
     import importlib
     import inspect
 
     try:
-        plan = importlib.import_module("casp_twin.coop.plan")
+        plan = importlib.import_module("casp_twin.procedure.sync")
     except ImportError as e:
-        return None, f"casp_twin.coop.plan not built yet ({e})"
+        return None, f"casp_twin.procedure.sync not built yet ({e})"
     fn = getattr(plan, "bench_pairs", None)
     if fn is None:
-        return None, "casp_twin.coop.plan.bench_pairs does not exist yet"
+        return None, "casp_twin.procedure.sync.bench_pairs does not exist yet"
     params = inspect.signature(fn).parameters
     kw = {k: v for k, v in (("cell", cell), ("n", n), ("seed", 0)) if k in params}
     return fn(**kw), ""
@@ -249,8 +249,8 @@ def main(argv=None) -> int:
     motion = load_motion(args.motion)
     od, od_cold, od_med, od_p95 = _timed(lambda: place(cell, motion), args.repeat)
 
-    from casp_twin.forcemap import ForceMap, build_slice_map
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.forcemap.store import ForceMap, build_slice_map
+    from casp_twin.models.robot import robot_for_placement
 
     tmp = None
     build_s = None

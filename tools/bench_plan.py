@@ -29,7 +29,7 @@ Part 2, state checks: the configurations the planners asked about (a seeded samp
   phase in one C++ call); ``ratio_vs_coal`` is ``fast`` over the faster of the two (a ratio
   below 1 means the coal peer is faster);
 - ``baseline`` (``--baseline REF``): this checker as it was at git revision REF (its
-  ``casp_twin/collision.py`` loaded from git), on a world without the floor, which it did not
+  ``casp_twin/engines/collision.py`` loaded from git), on a world without the floor, which it did not
   have; ``ratio_vs_baseline`` compares it with ``fast`` on that same floor-less world.
 
 Disagreements with ``plain_fcl`` are counted for every checker. ``--json`` prints one object.
@@ -56,11 +56,11 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from benchenv import load_average, machine, machine_line  # noqa: E402
 
-from casp_twin.cell import BUNDLED_CELL, load_cell  # noqa: E402
-from casp_twin.collision import CollisionWorld  # noqa: E402
+from casp_twin.engines.collision import CollisionWorld  # noqa: E402
+from casp_twin.engines.planning import densify, plan_joint_path  # noqa: E402
 from casp_twin.errors import PlanningError  # noqa: E402
-from casp_twin.planning import densify, plan_joint_path  # noqa: E402
-from casp_twin.poses import pose_matrix  # noqa: E402
+from casp_twin.models.cell import BUNDLED_CELL, load_cell  # noqa: E402
+from casp_twin.models.poses import pose_matrix  # noqa: E402
 
 FIXTURE = ((2.0, 0.76, 0.3), (0.4, 0.4, 0.6))  # centre (cell), size [m]
 TARGET_MEDIAN_S = 0.3
@@ -204,9 +204,9 @@ class CoalChecker:
 
 
 def load_baseline(ref: str):
-    """``casp_twin/collision.py`` as it was at git revision ``ref``, imported as a module of
+    """``casp_twin/engines/collision.py`` as it was at git revision ``ref``, imported as a module of
     this package (its relative imports resolve to today's kinematics and errors)."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:casp_twin/collision.py"],
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:casp_twin/engines/collision.py"],
                          capture_output=True, text=True, check=True).stdout
     d = Path(tempfile.mkdtemp())
     path = d / "_collision_baseline.py"

@@ -57,11 +57,11 @@ def _versions() -> dict:
 
 def _window(d: Path, seconds: float) -> dict:
     """The first ``seconds`` of the load phase at 1 kHz and at the default step, side by side."""
-    from casp_twin.cell import load_cell
-    from casp_twin.motion import load_motion
-    from casp_twin.robot import robot_for_placement
+    from casp_twin.engines.timing import components_from_motion
+    from casp_twin.models.cell import load_cell
+    from casp_twin.models.motion import load_motion
+    from casp_twin.models.robot import robot_for_placement
     from casp_twin.sim import SimOptions, phases_from_samples, simulate
-    from casp_twin.timing import components_from_motion
 
     cell, motion = load_cell(CELL), load_motion(MOTION)
     data = json.loads((d / "trajectory.json").read_text())

@@ -13,7 +13,7 @@ the pulling force along z peaks at about 35 kN. This script
    the Figure 3 slice (best collision-free IK branch per point, 1 cm grid) equal to the target.
    Only collision-free configurations count: the robot's own links with the tool, the floor
    and the clamping field of scenes/dual_cell.yaml (robot_1, as scenes/maps/figure3.yaml
-   draws it) at the dry run's 0.02 m clearance (casp_twin.collision.ConfigFilter). Which
+   draws it) at the dry run's 0.02 m clearance (casp_twin.engines.collision.ConfigFilter). Which
    configurations collide, and which are singular, does not depend on the efforts: both are
    decided once, then each bisection step only re-evaluates the capacities;
 3. leaves A4-A6 at their estimates: the vertical pull passes through the wrist centre, so the
@@ -37,17 +37,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from casp_twin import kinematics as _kin  # noqa: E402
-from casp_twin.cell import BUNDLED_CELL, load_cell  # noqa: E402
-from casp_twin.poses import pose_matrix  # noqa: E402
-from casp_twin.robot import Counterbalance, load_robot  # noqa: E402
-from casp_twin.slices import (  # noqa: E402
+from casp_twin.forcemap.slices import (  # noqa: E402
     _component_capacity,
     _jacobian,
     collision_filter,
     compute_slice,
     reach_prefilter,
 )
+from casp_twin.kernels import kinematics as _kin  # noqa: E402
+from casp_twin.models.cell import BUNDLED_CELL, load_cell  # noqa: E402
+from casp_twin.models.poses import pose_matrix  # noqa: E402
+from casp_twin.models.robot import Counterbalance, load_robot  # noqa: E402
 
 REG = ROOT / "urdf" / "kr1000_titan" / "robot.yaml"
 Z, ABC = 1.30, (-90.0, 0.0, 180.0)

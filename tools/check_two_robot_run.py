@@ -46,10 +46,10 @@ def check_run(run_dir, cell_file=None, margin: float = 0.02, tol: float = 1e-3) 
     import pybullet as p
     from scipy.spatial.transform import Rotation
 
-    from casp_twin.cell import load_cell
-    from casp_twin.export import read_trajectory_csv
-    from casp_twin.placement import _cached_robot
-    from casp_twin.twin import FIELD, Twin
+    from casp_twin.engines.twin import FIELD, Twin
+    from casp_twin.models.cell import load_cell
+    from casp_twin.outputs.export import read_trajectory_csv
+    from casp_twin.placement.search import _cached_robot
 
     run = Path(run_dir)
     pj = json.loads((run / "placement.json").read_text()).get("two_robot_placement")

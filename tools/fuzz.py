@@ -243,7 +243,7 @@ def run(n: int, timeout: float, seed: int, only: str | None, progress: bool, rep
 
 
 def _write_report(path: str, rep: dict) -> None:
-    from casp_twin.outputs import atomic_write_text
+    from casp_twin.outputs.files import atomic_write_text
 
     atomic_write_text(path, json.dumps(rep, indent=1, default=str))
 

@@ -195,7 +195,9 @@ def _casp() -> list[str]:
 def run_example(name: str, tmp: Path) -> dict:
     kind, motion, extra = EXAMPLES[name]
     mfile = f"scenes/motions/{motion}.yaml"
-    env = dict(os.environ, MPLBACKEND="Agg")
+    # as a user runs it: the default kernel backend (tests set CASP_TWIN_KERNELS=numba, and
+    # placements of equal margin, mirror images, are then told apart by rounding noise)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CASP_TWIN_")} | {"MPLBACKEND": "Agg"}
     if kind == "place":
         out = {}
         for fmt in ("text", "json"):

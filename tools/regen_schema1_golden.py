@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, "tests")
-from casp_twin.forcemap import ForceMap, build_map, slice_from_map
-from casp_twin.mapspec import load_map_spec
+from casp_twin.forcemap.spec import load_map_spec
+from casp_twin.forcemap.store import ForceMap, build_map, slice_from_map
 
 old = json.loads(Path(sys.argv[1]).read_text())
 d = Path("work")

@@ -5,7 +5,7 @@
 - :mod:`.criteria` (numpy): termination criteria on simulated signals.
 - :mod:`.material` (numpy): the specimen's material law, the motion file's ``material`` block.
 - :mod:`.compliance` (numpy): TCP deflection ``J K^-1 J^T w``.
-- :mod:`.run`: the physics replay (PyBullet through :class:`casp_twin.twin.PhysicsTwin`).
+- :mod:`.run`: the physics replay (PyBullet through :class:`casp_twin.engines.twin.PhysicsTwin`).
 - :mod:`.output`: ``simulation.csv``, ``force_displacement.png``, the report section.
 - :mod:`.two_robot`: both robots of a two-robot test in one world
   (:func:`casp_twin.sim.two_robot.simulate_two_robot`, called by the two-robot dry run).
@@ -40,7 +40,7 @@ def run_files(out_dir, cell, motion, robots, robot_name: str, scene: dict, phase
     """Dynamics check (+ retiming), physics replay and outputs for one dry-run directory.
 
     Args:
-        phases: the dry run's :class:`casp_twin.timing.TimedPhase` list, in order.
+        phases: the dry run's :class:`casp_twin.engines.timing.TimedPhase` list, in order.
         meta: the ``meta`` of ``trajectory.json`` (rewritten with the retimed motion if any).
         export_period: load-phase period of the rewritten trajectory files [s] (the dry run's
             ``export_period``; None: every sample of ``phases``, e.g. phases read back from files).
@@ -48,8 +48,8 @@ def run_files(out_dir, cell, motion, robots, robot_name: str, scene: dict, phase
     Returns:
         (SimResult, RetimeReport, phases after retiming).
     """
-    from ..export import write_trajectory_csv, write_trajectory_json
-    from ..timing import DryRunTrajectory, components_from_motion
+    from ..engines.timing import DryRunTrajectory, components_from_motion
+    from ..outputs.export import write_trajectory_csv, write_trajectory_json
     from .dynamics import dyn_params
     from .output import append_report, report_section, write_csv, write_json, write_plot
     from .retime import check_and_retime
@@ -102,7 +102,7 @@ def _preview_with_force(dry, cell, motion, robots, scene, phases, res, dry_optio
     """Write preview.html on the simulated (possibly retimed) motion with the simulated force in
     its overlay (the dry run leaves the preview to the simulation when it simulates)."""
     from ..dryrun import write_preview
-    from ..timing import DryRunTrajectory
+    from ..engines.timing import DryRunTrajectory
 
     scene = dict(scene, force_timeline=force_timeline(res))
     path = dry.out_dir / "preview.html"
@@ -139,10 +139,10 @@ def simulate_run_dir(run_dir, cell=None, motion=None, options: SimOptions | None
 
     ``cell`` / ``motion``: files or objects; default: the files named in ``trajectory.json``'s meta.
     """
-    from ..cell import load_cell
-    from ..motion import load_motion
-    from ..robot import robot_for_placement
-    from ..timing import TimedPhase
+    from ..engines.timing import TimedPhase
+    from ..models.cell import load_cell
+    from ..models.motion import load_motion
+    from ..models.robot import robot_for_placement
 
     d = Path(run_dir)
     tj = d / "trajectory.json"

@@ -1,6 +1,6 @@
 """Termination criteria evaluated on simulated signals (numpy only, no engine).
 
-A motion's termination is a list of criterion *sets* (:class:`casp_twin.motion.Criterion`):
+A motion's termination is a list of criterion *sets* (:class:`casp_twin.models.motion.Criterion`):
 the test ends at the first sample where every criterion of some set holds (AND inside a set,
 OR across sets). Per criterion, at a sample with load-path time ``t`` [s]:
 

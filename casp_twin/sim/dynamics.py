@@ -2,10 +2,10 @@
 
 The paper's eq. (1): ``tau = B(q) q'' + C(q, q') q' + g(q)``, computed by the recursive
 Newton-Euler algorithm in the base frame, batched over a leading axis. The counterbalance's
-torque (:class:`casp_twin.robot.Counterbalance`) is added the way the static model adds it
+torque (:class:`casp_twin.models.robot.Counterbalance`) is added the way the static model adds it
 (``tau_motor = ID + offset``), so at rest this equals ``robot.gravity_torque(q, counterbalance=True)``.
 
-The inertial model is the one the PyBullet twin loads (:func:`casp_twin.twin.pybullet_urdf`):
+The inertial model is the one the PyBullet twin loads (:func:`casp_twin.engines.twin.pybullet_urdf`):
 the URDF's links, and on a bundled robot with a payload the tool subtree replaced by the payload
 mass with a small-sphere inertia (``1e-4 * mass`` kg*m^2 about each axis). The tests compare
 these torques with PyBullet's ``calculateInverseDynamics``.
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import joint_frames
+from ..kernels.kinematics import joint_frames
 
 #: inertia of a payload point mass [kg*m^2 per kg], as the twin's URDF copy gives it
 PAYLOAD_INERTIA_PER_KG = 1e-4
@@ -37,8 +37,8 @@ class DynParams:
 
 
 def dyn_params(robot) -> DynParams:
-    """The inertial parameters of ``robot`` (a :class:`casp_twin.robot.Robot`), tool included."""
-    from ..urdf import subtree_links
+    """The inertial parameters of ``robot`` (a :class:`casp_twin.models.robot.Robot`), tool included."""
+    from ..models.urdf import subtree_links
 
     ch = robot.chain
     drop = set()
@@ -74,7 +74,7 @@ def inverse_dynamics(kp, dp: DynParams, q, qd, qdd, g_vec=(0.0, 0.0, -9.81)) -> 
     """Joint torques ``(N, 6)`` [N*m] that produce ``qdd`` at ``(q, qd)`` under gravity.
 
     Args:
-        kp: :class:`casp_twin.kinematics.KinParams` (``robot.kin``).
+        kp: :class:`casp_twin.kernels.kinematics.KinParams` (``robot.kin``).
         dp: :class:`DynParams` (:func:`dyn_params`).
         q, qd, qdd: (N, 6) [rad, rad/s, rad/s^2].
         g_vec: (3,) gravity in the base frame [m/s^2].
@@ -153,7 +153,7 @@ class DynamicsCheck:
 
 
 def check_dynamics(robot, dp: DynParams, phase) -> DynamicsCheck:
-    """Eq. (1) at every sample of a :class:`casp_twin.timing.TimedPhase` against the limits."""
+    """Eq. (1) at every sample of a :class:`casp_twin.engines.timing.TimedPhase` against the limits."""
     tau = robot_torques(robot, dp, phase.q, phase.qd, phase.qdd)
     z = np.zeros_like(phase.q)
     tau_s = robot_torques(robot, dp, phase.q, z, z)

@@ -1,7 +1,7 @@
 """The physics replay of a dry run: the test as the cell runs it (see docs/simulation.md).
 
 Every phase of the dry-run trajectory is executed by the PyBullet twin
-(:class:`casp_twin.twin.PhysicsTwin`, the only PyBullet user) under torque-limited computed-torque
+(:class:`casp_twin.engines.twin.PhysicsTwin`, the only PyBullet user) under torque-limited computed-torque
 control:
 
     qdd_cmd = qdd_ref + Kp (q_ref - q) + Kd (qd_ref - qd)        (Kp = w^2, Kd = 2 w: critically damped)
@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..models.material import BUNDLED, SpecimenLaw
 from .compliance import compliance
 from .criteria import CriteriaMonitor
-from .material import BUNDLED, SpecimenLaw
 
 LOAD_PHASE = "load"
 
@@ -173,7 +173,7 @@ def simulate(cell, robots: dict, robot_name: str, scene: dict, refs: list[PhaseR
     """Run the physics replay (see the module doc).
 
     Args:
-        cell: the :class:`casp_twin.cell.Cell`. robots: placement name -> Robot.
+        cell: the :class:`casp_twin.models.cell.Cell`. robots: placement name -> Robot.
         robot_name: the robot that runs the test. scene: the dry run's scene (``fixtures``,
             ``specimens``, as in ``trajectory.json``'s ``meta.scene``).
         refs: the phases (:func:`phases_from_samples`). motion: the testing motion.
@@ -181,7 +181,7 @@ def simulate(cell, robots: dict, robot_name: str, scene: dict, refs: list[PhaseR
     """
     from scipy.spatial.transform import Rotation
 
-    from ..twin import GRAVITY_WORLD, PhysicsTwin
+    from ..engines.twin import GRAVITY_WORLD, PhysicsTwin
 
     opt = options or SimOptions()
     robot = robots[robot_name]
@@ -215,7 +215,7 @@ def simulate(cell, robots: dict, robot_name: str, scene: dict, refs: list[PhaseR
         tw.drive(robot_name, refs[0].q[0], sensor_joint=pj.name)
         # the jaw holds the specimen: the tool subtree and the specimen do not collide (the clamp
         # is the specimen's law, not a contact); every other contact is a failure
-        from ..urdf import subtree_links
+        from ..models.urdf import subtree_links
 
         jaw = set(subtree_links(robot.model, sensor_link))
         for i in range(len(scene.get("specimens", []))):

@@ -1,7 +1,7 @@
 """The physics twin of a two-robot test (docs/simulation.md, section "Two robots").
 
-Both robots of a :class:`casp_twin.coop.common.TwoRobotPlacement` in one PyBullet world
-(``DIRECT``, :class:`casp_twin.twin.PhysicsTwin`), each tracking its own dry-run trajectory; both
+Both robots of a :class:`casp_twin.models.setup.TwoRobotPlacement` in one PyBullet world
+(``DIRECT``, :class:`casp_twin.engines.twin.PhysicsTwin`), each tracking its own dry-run trajectory; both
 trajectories are on one clock (contract 2 of the two-robot plan), so the simulation steps both
 robots in the same physics step. Per robot the control, the checks and the sensor are those of
 the one-robot simulation (:mod:`casp_twin.sim.run`):
@@ -26,7 +26,7 @@ The load (from the start of the load phase until the first robot starts its rele
   ``s w_i + (1 - s) y_i`` with ``s = F / F_required``, ``w_i`` its planned wrench
   (``parts[i].w_cell``, which carries the required specimen force plus the yoke's weight) and
   ``y_i`` its share of the yoke's weight alone (the same force fraction, moved to the share-
-  weighted centre of the grips as :func:`casp_twin.coop.split.fraction_split` does): about the
+  weighted centre of the grips as :func:`casp_twin.placement.split.fraction_split` does): about the
   load point both add up to ``F`` along the axis plus the yoke's weight. Once one robot has
   released, the other carries the whole yoke at its TCP. The criteria read the sum of both
   sensors moved to the load point, less the yoke's weight (the sensors are tared with the yoke
@@ -210,10 +210,10 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     """Simulate a two-robot test in PyBullet (module doc) and write its outputs.
 
     Args:
-        cell: the :class:`casp_twin.cell.Cell`. motion: the two-robot testing motion.
-        robots: placement name -> :class:`casp_twin.robot.Robot` (both robots of ``plan``).
-        plan: the :class:`casp_twin.coop.common.TwoRobotPlacement`.
-        trajs: robot name -> :class:`casp_twin.timing.DryRunTrajectory`, both on one clock.
+        cell: the :class:`casp_twin.models.cell.Cell`. motion: the two-robot testing motion.
+        robots: placement name -> :class:`casp_twin.models.robot.Robot` (both robots of ``plan``).
+        plan: the :class:`casp_twin.models.setup.TwoRobotPlacement`.
+        trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock.
         out_dir: where ``simulation.csv``, ``force_displacement.png``, ``simulation.json`` go
             (and the report section, appended to ``report.md`` there).
         opt: :class:`casp_twin.sim.run.SimOptions` (``retime`` is not used: see the module doc).
@@ -229,8 +229,8 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     """
     from scipy.spatial.transform import Rotation
 
-    from ..twin import GRAVITY_WORLD, PhysicsTwin
-    from ..urdf import subtree_links
+    from ..engines.twin import GRAVITY_WORLD, PhysicsTwin
+    from ..models.urdf import subtree_links
     from .dynamics import check_dynamics, dyn_params
 
     opt = opt or SimOptions()
@@ -691,7 +691,7 @@ def _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
     """Per recorded step: the largest specimen force [N] along the axis the two robots can exert
     (NaN outside the load): shared, each robot its planned share per newton plus its share of
     the yoke's weight; opposed, ``+F u`` and ``-F u``; the smaller of the two robots' limits."""
-    from ..statics import wrench_margin
+    from ..kernels.statics import wrench_margin
 
     t = np.asarray(rec["t"], float)
     cap = np.full(t.size, np.nan)
@@ -861,7 +861,7 @@ def _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, 
 
 
 def _write_outputs(out: Path, motion, names, rec, rec_r, res) -> dict:
-    from ..outputs import atomic_open, atomic_write_text, dumps_strict
+    from ..outputs.files import atomic_open, atomic_write_text, dumps_strict
     from .output import append_report
 
     files = {}
@@ -903,7 +903,7 @@ def _plot(path: Path, motion, names, rec, rec_r, res) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..outputs import atomic_path
+    from ..outputs.files import atomic_path
 
     t = np.asarray(rec["t"], float)
     labs = np.asarray(rec["phase"], dtype=object).reshape(-1, len(names)) if t.size else np.zeros((0, 2), dtype=object)

@@ -2,7 +2,7 @@
 # section 4.4 and the Figure 3 caption): the pull force the robot can apply in z at the height
 # z = 130 cm for the orientation a = -90, b = 0, c = 180 deg, over the x-y plane around the robot.
 #
-# FORMAT (read by casp_twin.heatmap.load_slice_spec; every field is checked, unknown keys are
+# FORMAT (read by casp_twin.forcemap.heatmap.load_slice_spec; every field is checked, unknown keys are
 # errors; lengths in m, angles in deg):
 #   robot             bundled robot name or a 6R URDF path (as `casp ... --robot`)     required
 #   cell              optional; used for the clamping-field outline only (the capacity is
@@ -12,12 +12,12 @@
 #                     left out when the cell has one robot; its model must equal `robot`
 #   heights_m         list of z [m] in the robot base frame                              required
 #   orientations_deg  list of [A, B, C] tool orientations [deg] (KUKA ABC)               required
-#   component         default component (casp_twin.statics.COMPONENTS), default fz+      optional
+#   component         default component (casp_twin.kernels.statics.COMPONENTS), default fz+      optional
 #   step_m            grid step in x and y [m], > 0                                       required
 #   workspace         "reach" (a square around the base just covering the arm's reach)
 #                     or a number: the half-width of the square [m], > 0                  required
 #   filters           optional joint filters (default: none)
-#     branches        "all" or a list of IK branch labels (casp_twin.ik.LABELS, e.g.
+#     branches        "all" or a list of IK branch labels (casp_twin.kernels.ik.LABELS, e.g.
 #                     front-up-noflip) the slice may use; the best of them is kept
 #
 # `casp map heatmap scenes/maps/figure3.yaml --out fig.png` samples one (z, A, B, C) of the

@@ -2,7 +2,7 @@
 # section 4.3): the poses above the clamping field that robot 1 of the dual cell can reach,
 # with every IK branch the paper's joint filters keep, for a few tool orientations.
 #
-# FORMAT (read by casp_twin.mapspec.load_map_spec; a superset of figure3.yaml's format;
+# FORMAT (read by casp_twin.forcemap.spec.load_map_spec; a superset of figure3.yaml's format;
 # every field is checked, unknown keys are errors; lengths in m, angles in deg):
 #   robot             bundled robot name or a 6R URDF path (as `casp ... --robot`)     required
 #   tool              "model" (the robot model's own tool, default) or "cell" (the cell
@@ -19,7 +19,7 @@
 #                     to the robot base frame at multiples of the step                   required
 #   component         default component of `casp map heatmap` (default fz+)             optional
 #   filters           named joint filters (default: none)                               optional
-#     branches        "all" or a list of IK branch labels (casp_twin.ik.LABELS)
+#     branches        "all" or a list of IK branch labels (casp_twin.kernels.ik.LABELS)
 #     joint_ranges    name -> {joint: A1..A6, range_deg: [lower, upper]}
 #     exclude         list of named branch filters: overhead (shoulder back, labels back-*),
 #                     elbow_down (labels *-down-*)

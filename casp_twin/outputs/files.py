@@ -1,0 +1,441 @@
+"""Writing output files safely: atomic writes, checked output paths, owned run directories.
+
+Every file casp-twin writes goes through this module:
+
+* :func:`atomic_path` / :func:`atomic_open` / :func:`atomic_write_text`: the data goes to a
+  hidden temporary file in the target's own directory (``.NAME.casp-tmp-PID-RANDOM``), is
+  flushed and fsync'ed, and is renamed over ``NAME`` only when complete (``os.replace`` is
+  atomic on POSIX). A failure while writing (disk full, Ctrl-C, an exception in the caller)
+  removes the temporary file and leaves whatever was at ``NAME`` before untouched, so a
+  truncated file never appears under the final name. The error is one line
+  (:class:`OutputError`, CLI exit 2): ``disk full while writing out/trajectory.csv``.
+* :func:`check_output_file` / :func:`check_output_dir`: the checks the CLI runs before any
+  work (missing or unwritable directory, a directory where a file is expected, an
+  unsupported extension).
+* :func:`check_file_name`: a name taken from input that becomes a file name (``--program``)
+  must be a plain file name: letters, digits, ``_``, ``.``, ``-``; not starting with ``.``;
+  no path separator, no ``..``; at most 64 characters.
+* :class:`RunDir`: a directory that one casp command owns. It may be new, empty, or written
+  by an earlier run of the same command (marker file ``.casp-run.json`` listing the files it
+  wrote); any other non-empty directory is refused unless ``force`` is given, and even then
+  only the files of the run's own list are replaced. An exclusive lock (``flock`` on the
+  directory) keeps two runs out of one directory at the same time: the second fails at once
+  naming the process that holds it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import math
+import os
+import re
+import secrets
+from pathlib import Path
+
+from ..errors import InputError
+
+__all__ = [
+    "IMAGE_EXTENSIONS",
+    "MARKER",
+    "OutputError",
+    "RunDir",
+    "atomic_open",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_file_name",
+    "check_output_dir",
+    "check_output_file",
+    "dumps_strict",
+    "md_escape",
+    "strict_json",
+]
+
+MARKER = ".casp-run.json"
+#: image formats of heatmaps (matplotlib's own writers)
+IMAGE_EXTENSIONS = (".png", ".pdf", ".svg")
+_TMP_TAG = ".casp-tmp-"
+_FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+_MAX_SHOW = 80
+
+
+class OutputError(InputError):
+    """An output file or directory cannot be written (CLI exit 2, one line)."""
+
+
+def _show(text) -> str:
+    s = " ".join(str(text).split())
+    return repr(s if len(s) <= _MAX_SHOW else s[: _MAX_SHOW - 3] + "...")
+
+
+def _os_reason(e: OSError, path) -> str:
+    """One line for an OSError while writing ``path``."""
+    code = e.errno
+    if code == errno.ENOSPC:
+        return f"disk full while writing {path}"
+    if code == getattr(errno, "EDQUOT", -1):
+        return f"disk quota exceeded while writing {path}"
+    if code in (errno.EACCES, errno.EPERM):
+        return f"permission denied while writing {path}"
+    if code == errno.EROFS:
+        return f"read-only file system while writing {path}"
+    if code == errno.ENOENT:
+        return f"cannot write {path}: its directory does not exist"
+    if code == errno.EISDIR:
+        return f"cannot write {path}: it is a directory"
+    return f"cannot write {path}: {e.strerror or e}"
+
+
+# --------------------------------------------------------------------------- names and paths
+
+
+def check_file_name(name, option: str) -> str:
+    """``name`` as a plain file name (see module doc), or :class:`InputError` naming ``option``."""
+    if not isinstance(name, str) or not _FILE_NAME.match(name) or ".." in name:
+        raise InputError(
+            f"{option} must be a plain file name (letters, digits, '_', '.', '-', not starting "
+            f"with '.', no path separators, no '..', at most 64 characters), got {_show(name)}"
+        )
+    return name
+
+
+def _writable_dir(d: Path, option: str, what: str) -> None:
+    if not d.exists():
+        raise OutputError(f"{option} {what}: directory {d} does not exist")
+    if not d.is_dir():
+        raise OutputError(f"{option} {what}: {d} is not a directory")
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {what}: directory {d} is not writable")
+
+
+def check_output_file(path, option: str, extensions: tuple[str, ...] | None = None) -> Path:
+    """Check before any work that ``path`` can be written as a file.
+
+    Args:
+        path: the output file. option: the CLI option that named it (for the message).
+        extensions: allowed suffixes (lower case, with the dot), e.g. ``(".png",)``.
+
+    Raises:
+        OutputError: ``path`` is a directory, its directory is missing or unwritable, an
+            existing file there is read-only, or the extension is not allowed.
+    """
+    p = Path(path)
+    shown = str(path)
+    if shown == "" or shown.endswith(os.sep) or p.is_dir():
+        raise OutputError(f"{option} {shown}: is a directory, expected a file name")
+    if extensions is not None and p.suffix.lower() not in extensions:
+        raise OutputError(
+            f"{option} {shown}: unsupported extension {p.suffix or '(none)'!r}; use {', '.join(extensions)}"
+        )
+    _writable_dir(p.parent if str(p.parent) else Path("."), option, shown)
+    if p.exists() and not os.access(p, os.W_OK):
+        raise OutputError(f"{option} {shown}: the existing file is read-only; not replaced")
+    return p
+
+
+def check_output_dir(path, option: str) -> Path:
+    """Check that ``path`` is a directory that exists or can be created (its nearest
+    existing ancestor is a writable directory)."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise OutputError(f"{option} {path}: exists and is not a directory")
+        _writable_dir(p, option, str(path))
+        return p
+    anc = p.absolute().parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise OutputError(f"{option} {path}: {anc} is not a directory")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {path}: cannot create it, {anc} is not writable")
+    return p
+
+
+# --------------------------------------------------------------------------- atomic writes
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path next to ``path``; on success it is renamed to ``path``.
+
+    The caller writes the whole file to the yielded path (by any means, e.g. matplotlib's
+    ``savefig`` with an explicit ``format``). On any exception (including
+    ``KeyboardInterrupt``) the temporary file is removed and ``path`` is left as it was.
+
+    Raises:
+        OutputError: an OSError while writing or renaming (one line naming ``path``).
+    """
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}{_TMP_TAG}{os.getpid()}-{secrets.token_hex(4)}")
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise OutputError(f"cannot write {target}: nothing was written")
+        _fsync(tmp)
+        os.replace(tmp, target)
+    except OSError as e:
+        raise OutputError(_os_reason(e, target)) from None
+    finally:
+        with contextlib.suppress(OSError):
+            if tmp.exists():
+                tmp.unlink()
+
+
+def _fsync(p: Path) -> None:
+    fd = os.open(p, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_open(path, mode: str = "w", **kw):
+    """``open()`` for writing, atomically (see :func:`atomic_path`): yields the file object."""
+    if not any(c in mode for c in "wx"):
+        raise ValueError(f"atomic_open is for writing ('w' modes), got mode {mode!r}")
+    with atomic_path(path) as tmp:
+        try:
+            fh = open(tmp, mode, **kw)  # noqa: SIM115 - closed below, before the rename
+        except OSError as e:
+            raise OutputError(_os_reason(e, path)) from None
+        try:
+            yield fh
+            fh.flush()
+        except OSError as e:
+            raise OutputError(_os_reason(e, path)) from None
+        finally:
+            try:
+                fh.close()
+            except OSError as e:  # a delayed write error (e.g. ENOSPC on close)
+                raise OutputError(_os_reason(e, path)) from None
+
+
+def atomic_write_text(path, text: str, encoding: str = "utf-8", newline: str | None = None) -> Path:
+    """Write ``text`` to ``path`` atomically; returns ``Path(path)``."""
+    with atomic_open(path, "w", encoding=encoding, newline=newline) as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns ``Path(path)``."""
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------- run directories
+
+
+class RunDir:
+    """An output directory owned by one run of a casp command (see module doc).
+
+    Use as a context manager::
+
+        with RunDir(out, names, command="casp dryrun", option="--out", force=False) as rd:
+            ...write files into rd.path (atomically)...
+
+    On entry: the directory is checked (new, empty, an earlier run's, or ``force``), created,
+    locked, the earlier run's listed files and this run's names are removed (so no stale
+    output can pass for this run's) and the marker is written listing ``names``. On exit the
+    marker records which of them exist and whether the run finished; the lock is released.
+
+    Args:
+        path: the directory. names: the plain file names this run may write.
+        command: the command written into and required of the marker.
+        option: the CLI option that named the directory (for messages).
+        force: allow a non-empty directory without a marker (only ``names`` are replaced).
+    """
+
+    def __init__(self, path, names, command: str = "casp dryrun", option: str = "--out", force: bool = False):
+        self.path = Path(path)
+        self.names = tuple(check_file_name(n, f"{option} file name") for n in names)
+        self.command = command
+        self.option = option
+        self.force = bool(force)
+        self._fd: int | None = None
+
+    # -- marker
+    def _read_marker(self) -> dict | None:
+        m = self.path / MARKER
+        if not m.is_file():
+            return None
+        try:
+            data = json.loads(m.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        if not isinstance(data, dict) or data.get("written_by") != self.command:
+            return None
+        files = data.get("files")
+        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            return None
+        return data
+
+    def _write_marker(self, complete: bool) -> None:
+        files = [n for n in self.names if (self.path / n).is_file()] if complete else list(self.names)
+        data = {"written_by": self.command, "format": 1, "pid": os.getpid(), "complete": complete, "files": files}
+        atomic_write_text(self.path / MARKER, json.dumps(data, indent=1) + "\n")
+
+    # -- lifecycle
+    def __enter__(self) -> RunDir:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(complete=exc_type is None)
+
+    def open(self) -> None:
+        check_output_dir(self.path, self.option)
+        marker = None
+        if self.path.exists():
+            marker = self._read_marker()
+            foreign = [p.name for p in self.path.iterdir() if p.name != MARKER and _TMP_TAG not in p.name]
+            if marker is None and foreign and not self.force:
+                raise OutputError(
+                    f"{self.option} {self.path}: is not empty and was not written by {self.command} "
+                    f"(no {MARKER}; it holds e.g. {_show(sorted(foreign)[0])}); choose a new or empty "
+                    f"directory, or add --force to replace only this run's files ({', '.join(self.names)})"
+                )
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(f"{self.option} {self.path}: cannot create the directory: {e.strerror or e}") from None
+        self._lock()
+        marker = self._read_marker() if marker is None else marker
+        old = [n for n in (marker or {}).get("files", []) if _FILE_NAME.match(n) and ".." not in n]
+        for n in dict.fromkeys(old + list(self.names)):
+            p = self.path / n
+            if p.is_symlink() or p.is_file():
+                try:
+                    p.unlink()
+                except OSError as e:
+                    self._unlock()
+                    raise OutputError(f"{self.option} {self.path}: cannot replace {n}: {e.strerror or e}") from None
+        for p in self.path.glob(f".*{_TMP_TAG}*"):  # leftovers of a run that was killed
+            with contextlib.suppress(OSError):
+                p.unlink()
+        try:
+            self._write_marker(complete=False)
+        except OutputError:
+            self._unlock()
+            raise
+
+    def close(self, complete: bool = True) -> None:
+        if self._fd is None:
+            return
+        try:
+            self._write_marker(complete=complete)
+        finally:
+            self._unlock()
+
+    def _lock(self) -> None:
+        fd = os.open(self.path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OutputError(f"{self.option} {self.path}: cannot lock the directory: {e.strerror or e}") from None
+            pid = (self._read_marker() or {}).get("pid")
+            who = f" (process {pid})" if isinstance(pid, int) else ""
+            raise OutputError(
+                f"{self.option} {self.path}: another {self.command} is writing there{who}; "
+                "wait for it to finish or choose another directory"
+            ) from None
+        self._fd = fd
+
+    @contextlib.contextmanager
+    def locked(self):
+        """Hold the directory's lock without cleaning it (a later step that adds files to an
+        existing run's directory, e.g. ``casp simulate --run DIR``). A missing directory is
+        not locked: the step itself says what is missing."""
+        if not self.path.is_dir():
+            yield self.path
+            return
+        self._lock()
+        try:
+            yield self.path
+        finally:
+            self._unlock()
+
+    def _unlock(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+
+# --------------------------------------------------------------------------- strict JSON
+
+
+def strict_json(obj):
+    """A copy of ``obj`` that is strict JSON: NaN and +-Infinity become ``null``; in a mapping,
+    a key ``K`` whose value was not finite also gets ``K_reason`` saying what it was. numpy
+    scalars and arrays become Python numbers and lists; tuples become lists."""
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            if _nonfinite(v):
+                out[k] = None
+                out[f"{k}_reason"] = f"not a finite number ({_nf_name(v)})"
+            else:
+                out[k] = strict_json(v)
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy arrays and scalars
+        return strict_json(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _nonfinite(v) -> bool:
+    try:
+        return isinstance(v, float) and not math.isfinite(v) or (
+            hasattr(v, "dtype") and getattr(v, "ndim", 1) == 0 and v.dtype.kind == "f" and not math.isfinite(float(v))
+        )
+    except (TypeError, ValueError):
+        return False
+
+
+def _nf_name(v) -> str:
+    f = float(v)
+    return "NaN" if f != f else ("Infinity" if f > 0 else "-Infinity")
+
+
+def dumps_strict(obj, **kw) -> str:
+    """``json.dumps`` of :func:`strict_json` ``(obj)`` with ``allow_nan=False`` (plain data
+    that is already strict is dumped directly, without the copy)."""
+    try:
+        return json.dumps(obj, allow_nan=False, **kw)
+    except (TypeError, ValueError):
+        return json.dumps(strict_json(obj), allow_nan=False, **kw)
+
+
+# --------------------------------------------------------------------------- Markdown
+
+
+_MD_SPECIAL = re.compile(r"([\\`*\[\]|])")
+_MD_TAG = re.compile(r"<(?=[A-Za-z/!?])")  # a '<' that could open an HTML tag, comment or declaration
+_MD_ENTITY = re.compile(r"&(?=#?[A-Za-z0-9]+;)")  # an '&' that would start a character reference
+
+
+def md_escape(text) -> str:
+    """User text for a Markdown report: one line; a ``<`` that could open HTML (a letter,
+    ``/``, ``!`` or ``?`` after it) and an ``&`` that would start a character reference as
+    entities; ``\\ ` * [ ] |`` backslash-escaped, so a name can add neither raw HTML, links,
+    images or code nor break a table. A comparison such as ``0.555 < 1`` or ``<= 1 deg`` stays
+    as it is (CommonMark shows it literally)."""
+    s = " ".join(str(text).split())
+    s = _MD_ENTITY.sub("&amp;", s)
+    s = _MD_TAG.sub("&lt;", s)
+    if s.startswith(">"):
+        s = "&gt;" + s[1:]
+    return _MD_SPECIAL.sub(r"\\\1", s)

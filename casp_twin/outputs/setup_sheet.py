@@ -1,0 +1,384 @@
+"""The set-up sheet of a dry run (``setup.png``, ``setup.pdf``): what a technician needs at the
+cell to set the test up, on one printable A4 landscape page.
+
+Left, the clamping field from above, to scale (cell frame: origin at the field corner, x along
+its length, y along its width): the slot lines numbered from the x = 0 and y = 0 edges (slot 1
+is the line ``slot_offset`` from the edge, then one ``slot_pitch`` apart), both robot bases
+(which one runs the test, which one stays parked), the fixture footprint with its position
+measured from the field edges [mm] and in slot numbers, the specimen axis and the load
+direction. Right, the numbers: test name and date, the robot and its start pose (cell and
+base frame, mm and deg) and configuration (A1..A6 in deg, IK branch), the fixture, the
+specimen, the load path and the termination criteria.
+
+Slot numbers: a position ``x`` [m] is slot ``1 + (x - offset) / pitch``; a whole number is on
+a slot line, ``8.5`` is halfway between slots 8 and 9.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+A4_LANDSCAPE_IN = (11.69, 8.27)
+_WORK = "#d9480f"  # the robot that runs the test
+_PARKED = "#555555"
+_FIXTURE = "#1c5fb8"
+_LOAD = "#2b8a3e"
+
+
+def slot_number(v: float, offset: float, pitch: float) -> float:
+    """Slot coordinate of position ``v`` [m]: 1 on the first slot line, +1 per pitch."""
+    return 1.0 + (float(v) - float(offset)) / float(pitch)
+
+
+def _slot_text(s: float) -> str:
+    k = round(s)
+    if abs(s - k) < 1e-6:
+        return f"on slot {k}"
+    lo = math.floor(s)
+    return f"slot {s:.2f} (between {lo} and {lo + 1})"
+
+
+def _z(v: float, nd: int = 2) -> float:
+    """``v`` rounded to ``nd`` decimals, without a negative zero."""
+    r = round(float(v), nd)
+    return 0.0 if r == 0 else r
+
+
+def _deg(q) -> list[float]:
+    return [math.degrees(float(v)) for v in q]
+
+
+def _abc(T) -> list[float]:
+    from ..models.poses import matrix_to_abc
+
+    return [float(v) for v in matrix_to_abc(np.asarray(T, dtype=float)[:3, :3])]
+
+
+def sheet_numbers(cell, cand, motion) -> dict:
+    """The numbers the sheet prints (JSON-ready), computed from the cell, the placement
+    candidate (:class:`casp_twin.placement.search.Candidate`) and the motion."""
+    f = cell.field
+    fx, fy = (float(v) for v in cand.fixture_point)
+    lx, ly = (float(v) for v in motion.fixture.footprint)
+    yaw = float(cand.fixture_yaw)
+    corners = f.footprint_corners((fx, fy), (lx / 2, ly / 2), yaw)
+    lp = motion.load_paths[0]
+    R_cb = np.asarray(cell.T_cell_base(cand.robot))[:3, :3]
+    d_cell = R_cb @ (np.asarray(lp.R_load) @ np.asarray(lp.direction, dtype=float))
+    w = np.asarray(lp.wrench, dtype=float)
+    f_cell = R_cb @ (np.asarray(lp.R_load) @ w[:3])
+    t_cell = R_cb @ (np.asarray(lp.R_load) @ w[3:])
+    T_cs = np.asarray(cand.T_cell_start, dtype=float)
+    T_bs = np.asarray(cand.T_base_start, dtype=float)
+    return {
+        "robot": cand.robot,
+        "parked": [p.name for p in cell.robots if p.name != cand.robot],
+        "bases_cell_m": {p.name: [float(v) for v in cell.T_cell_base(p.name)[:3, 3]] for p in cell.robots},
+        "fixture_center_cell_m": [fx, fy],
+        "fixture_from_edges_mm": {"x0": 1000 * fx, "x_far": 1000 * (f.length - fx), "y0": 1000 * fy, "y_far": 1000 * (f.width - fy)},
+        "fixture_slots": [slot_number(fx, f.slot_offset[0], f.slot_pitch[0]), slot_number(fy, f.slot_offset[1], f.slot_pitch[1])],
+        "fixture_corners_cell_m": corners.tolist(),
+        "fixture_footprint_m": [lx, ly],
+        "fixture_height_m": float(motion.fixture.height),
+        "fixture_yaw_deg": math.degrees(yaw),
+        "start_cell_mm": [1000 * float(v) for v in T_cs[:3, 3]],
+        "start_cell_abc_deg": _abc(T_cs),
+        "start_base_mm": [1000 * float(v) for v in T_bs[:3, 3]],
+        "start_base_abc_deg": _abc(T_bs),
+        "q_start_deg": _deg(cand.q_start),
+        "branch": cand.branch,
+        "load_direction_cell": [float(v) for v in d_cell],
+        "force_cell_N": [float(v) for v in f_cell],
+        "torque_cell_Nm": [float(v) for v in t_cell],
+        "rotary": bool(lp.rotary),
+    }
+
+
+_BOX = {"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0}
+
+
+def _page_text(d) -> str:
+    return " (out of the page)" if d[2] > 0.9 else " (into the page)" if d[2] < -0.9 else ""
+
+
+def _load_marker(ax, st, d, arrow_cls, scale: float, ms: float) -> None:
+    """The load direction at the start TCP: an arrow of its horizontal part, or a circle with
+    a dot (out of the page, up) or a cross (into the page, down)."""
+    h = float(np.hypot(d[0], d[1]))
+    if h > 0.2:
+        ax.add_patch(arrow_cls((st[0], st[1]), (st[0] + scale * d[0] / h, st[1] + scale * d[1] / h),
+                               arrowstyle="-|>", mutation_scale=14, color=_LOAD, lw=2, zorder=7))
+    else:
+        up = d[2] > 0
+        ax.plot(st[0], st[1], marker="o", ms=ms, mfc="none", mec=_LOAD, mew=2, zorder=7)
+        ax.plot(st[0], st[1], marker="." if up else "x", ms=ms * 0.6, color=_LOAD, mew=2, zorder=8)
+
+
+def _direction_text(d) -> str:
+    d = np.asarray(d, dtype=float)
+    names = [("+x", "-x"), ("+y", "-y"), ("+z (up)", "-z (down)")]
+    parts = [names[i][0 if d[i] > 0 else 1] for i in np.argsort(-np.abs(d)) if abs(d[i]) > 1e-6]
+    if len(parts) == 1:
+        return parts[0]
+    return "(" + ", ".join(f"{v:+.3f}" for v in d) + ")"
+
+
+def _load_text(motion) -> list[str]:
+    out = []
+    for i, lp in enumerate(motion.load_paths):
+        w = np.asarray(lp.wrench, dtype=float)
+        fn, tn = np.linalg.norm(w[:3]), np.linalg.norm(w[3:])
+        load = ", ".join(x for x in (f"{fn / 1e3:g} kN" if fn else "", f"{tn / 1e3:g} kN*m" if tn else "") if x)
+        if lp.rotary:
+            move = f"{math.degrees(lp.angle):g} deg at {math.degrees(lp.angular_velocity) * 60:g} deg/min"
+        else:
+            move = f"{1000 * lp.length:g} mm at {lp.velocity * 60000:g} mm/min"
+        out.append(f"{lp.name or i}: {lp.kind}, {load or 'no load'}; {move}")
+    return out
+
+
+def _criteria_text(motion) -> list[str]:
+    try:
+        from .export import monitoring_lines
+    except ImportError:  # pragma: no cover
+        return []
+    return [ln for ln in monitoring_lines(motion) if ln.startswith("  - ")]
+
+
+def write_setup_sheet(
+    out_dir,
+    cell,
+    cand,
+    motion,
+    test_name: str | None = None,
+    date: str | None = None,
+    program: str | None = None,
+    dpi: int = 150,
+) -> dict:
+    """Write ``setup.png`` and ``setup.pdf`` into ``out_dir``.
+
+    Args:
+        cell: the :class:`casp_twin.models.cell.Cell`.
+        cand: the placement (:class:`casp_twin.placement.search.Candidate`: ``robot``,
+            ``T_cell_start``, ``T_base_start``, ``q_start``, ``branch``, ``fixture_point``,
+            ``fixture_yaw``).
+        motion: the :class:`casp_twin.models.motion.Motion`.
+        test_name: the test's name (default: the motion's name). date: ISO date (default:
+            today, UTC). program: the KRL program name to print.
+
+    Returns:
+        ``{"setup.png": path, "setup.pdf": path, "numbers": sheet_numbers(...)}``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import FancyArrowPatch, Polygon, Rectangle
+
+    if cand is None:
+        raise InputError("set-up sheet: no placement to draw")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n = sheet_numbers(cell, cand, motion)
+    f = cell.field
+    name = test_name or motion.name
+    date = date or _dt.datetime.now(_dt.timezone.utc).date().isoformat()
+
+    sp = motion.specimen
+    fig = plt.figure(figsize=A4_LANDSCAPE_IN)
+    fig.text(0.03, 0.955, f"CASP set-up sheet: {name}", fontsize=15, weight="bold")
+    fig.text(0.03, 0.925, f"cell {cell.name}   date {date}   robot running the test: {n['robot']}"
+             + (f"   KRL program {program}" if program else ""), fontsize=10)
+    fig.text(0.97, 0.955, "from a casp-twin dry run: check on site before clamping", fontsize=8, ha="right", color="#a00")
+
+    # ------------------------------------------------------------------ the field from above
+    bases = n["bases_cell_m"]
+    xs = [0.0, f.length] + [b[0] for b in bases.values()]
+    ys = [0.0, f.width] + [b[1] for b in bases.values()]
+    pad = 0.45
+    ax = fig.add_axes([0.035, 0.04, 0.60, 0.56])
+    ax.set_xlim(min(xs) - pad, max(xs) + pad)
+    ax.set_ylim(min(ys) - pad - 0.15, max(ys) + pad)
+    ax.set_aspect("equal")
+    ax.add_patch(Rectangle((0, 0), f.length, f.width, facecolor="#eef0f3", edgecolor="black", lw=1.2, zorder=0))
+    nx, ny = f.slot_counts
+    sx = f.slot_offset[0] + f.slot_pitch[0] * np.arange(nx)
+    sy = f.slot_offset[1] + f.slot_pitch[1] * np.arange(ny)
+    for k, x in enumerate(sx):
+        ax.plot([x, x], [0, f.width], color="#9aa3ad", lw=0.5, zorder=1)
+        ax.text(x, f.width + 0.04, str(k + 1), ha="center", va="bottom", fontsize=5.5, color="#333")
+    for k, y in enumerate(sy):
+        ax.plot([0, f.length], [y, y], color="#9aa3ad", lw=0.5, zorder=1)
+        ax.text(-0.04, y, str(k + 1), ha="right", va="center", fontsize=5.5, color="#333")
+    ax.text(f.length / 2, f.width + 0.17, f"x slots 1..{nx} (pitch {1000 * f.slot_pitch[0]:g} mm, slot 1 at "
+            f"{1000 * f.slot_offset[0]:g} mm)", ha="center", fontsize=7)
+    ax.text(-0.30, f.width / 2, f"y slots 1..{ny}", rotation=90, ha="center", va="center", fontsize=7)
+    ax.text(0.02, 0.03, "cell origin (0, 0)", fontsize=6, va="bottom")
+    # robots
+    for rname, b in bases.items():
+        work = rname == n["robot"]
+        col = _WORK if work else _PARKED
+        T = np.asarray(cell.T_cell_base(rname))
+        ax.plot(b[0], b[1], marker="o", ms=14 if work else 10, mfc="white", mec=col, mew=2.5, zorder=5)
+        ax.plot(b[0], b[1], marker="+", ms=10, color=col, mew=1.5, zorder=6)
+        for i, (c, lab) in enumerate(((col, "x"), (col, "y"))):
+            d = T[:2, i] * 0.35
+            ax.annotate("", xy=(b[0] + d[0], b[1] + d[1]), xytext=(b[0], b[1]),
+                        arrowprops={"arrowstyle": "->", "color": c, "lw": 1.2}, zorder=5)
+            ax.text(b[0] + 1.15 * d[0], b[1] + 1.15 * d[1], lab, fontsize=6, color=c, ha="center", va="center")
+        label = f"{rname}: RUNS THE TEST" if work else f"{rname}: parked at home"
+        ax.text(b[0] + 0.12, b[1] - 0.22, f"{label}\nbase ({1000 * b[0]:.0f}, {1000 * b[1]:.0f}) mm",
+                fontsize=8 if work else 7, color=col, weight="bold" if work else "normal", va="top")
+    # fixture
+    corners = np.asarray(n["fixture_corners_cell_m"])
+    ax.add_patch(Polygon(corners, closed=True, facecolor=_FIXTURE, alpha=0.35, edgecolor=_FIXTURE, lw=1.5, zorder=3))
+    fx, fy = n["fixture_center_cell_m"]
+    ax.plot(fx, fy, marker="x", color=_FIXTURE, ms=8, mew=2, zorder=6)
+    # dimension lines from the x = 0 and y = 0 edges to the fixture centre
+    ax.annotate("", xy=(fx, fy), xytext=(0, fy), arrowprops={"arrowstyle": "<->", "color": _FIXTURE, "lw": 0.9}, zorder=4)
+    ax.text(fx / 2, fy + 0.04, f"{n['fixture_from_edges_mm']['x0']:.0f} mm", color=_FIXTURE, fontsize=8, ha="center", va="bottom",
+            bbox=_BOX, zorder=8)
+    ax.annotate("", xy=(fx, fy), xytext=(fx, 0), arrowprops={"arrowstyle": "<->", "color": _FIXTURE, "lw": 0.9}, zorder=4)
+    ax.text(fx - 0.05, fy / 2, f"{n['fixture_from_edges_mm']['y0']:.0f} mm", color=_FIXTURE, fontsize=8, rotation=90, va="center",
+            ha="right", bbox=_BOX, zorder=8)
+    s_x, s_y = n["fixture_slots"]
+    ax.text(fx + 0.22, fy + 0.30, f"fixture {motion.fixture.name or ''}\ncentre x {_slot_text(s_x)}, y {_slot_text(s_y)}",
+            fontsize=7.5, color=_FIXTURE, weight="bold", va="bottom", bbox=_BOX, zorder=8)
+    # load direction at the specimen
+    d = np.asarray(n["load_direction_cell"])
+    st = np.asarray(n["start_cell_mm"]) / 1000.0
+    word = "rotation axis" if n["rotary"] else "load direction"
+    _load_marker(ax, st, d, FancyArrowPatch, scale=0.5, ms=9)
+    ax.text(st[0] + 0.22, st[1] - 0.12, f"{word}: {_direction_text(d)}{_page_text(d)}", fontsize=7.5, color=_LOAD,
+            weight="bold", ha="left", va="top", bbox=_BOX, zorder=8)
+    ax.set_xlabel("cell x [m] (along the field's length)")
+    ax.set_ylabel("cell y [m]")
+    ax.tick_params(labelsize=7)
+    ax.set_title(f"clamping field {f.length:g} m x {f.width:g} m from above, to scale", fontsize=10)
+
+    # ------------------------------------------------------------------ detail around the fixture
+    dx = fig.add_axes([0.05, 0.615, 0.25, 0.255])
+    half = 0.45
+    dx.set_xlim(fx - half, fx + half)
+    dx.set_ylim(fy - half * 0.8, fy + half * 0.8)
+    dx.set_aspect("equal")
+    dx.add_patch(Rectangle((0, 0), f.length, f.width, facecolor="#eef0f3", edgecolor="black", lw=1.2, zorder=0))
+    for k, x in enumerate(sx):
+        if fx - half <= x <= fx + half:
+            dx.plot([x, x], [0, f.width], color="#9aa3ad", lw=0.8, zorder=1)
+            dx.text(x, fy + half * 0.8 - 0.02, f"x{k + 1}", ha="center", va="top", fontsize=7, bbox=_BOX, zorder=8)
+    for k, y in enumerate(sy):
+        if fy - half * 0.8 <= y <= fy + half * 0.8:
+            dx.plot([0, f.length], [y, y], color="#9aa3ad", lw=0.8, zorder=1)
+            dx.text(fx - half + 0.02, y, f"y{k + 1}", ha="left", va="center", fontsize=7, bbox=_BOX, zorder=8)
+    dx.add_patch(Polygon(corners, closed=True, facecolor=_FIXTURE, alpha=0.35, edgecolor=_FIXTURE, lw=1.5, zorder=3))
+    lx_mm, ly_mm = (1000 * v for v in n["fixture_footprint_m"])
+    dx.text(fx, float(corners[:, 1].min()) - 0.03, f"{lx_mm:.0f} x {ly_mm:.0f} mm (yaw {n['fixture_yaw_deg']:.0f} deg)",
+            ha="center", va="top", fontsize=7, color=_FIXTURE, bbox=_BOX, zorder=8)
+    if sp is not None and sp.diameter:
+        from matplotlib.patches import Circle
+
+        dx.add_patch(Circle((fx, fy), sp.diameter / 2, color="#444", zorder=6))
+    _load_marker(dx, st, d, FancyArrowPatch, scale=0.25, ms=12)
+    kx = int(math.floor(s_x + 1e-9))
+    ky = int(math.floor(s_y + 1e-9))
+    off_x = 1000 * (fx - (f.slot_offset[0] + (kx - 1) * f.slot_pitch[0]))
+    off_y = 1000 * (fy - (f.slot_offset[1] + (ky - 1) * f.slot_pitch[1]))
+    n["fixture_from_slot_lines_mm"] = {"x_slot": kx, "x_mm": off_x, "y_slot": ky, "y_mm": off_y}
+    dx.set_title(f"detail: fixture centre {off_x:.0f} mm from slot x{kx}, {off_y:.0f} mm from slot y{ky}", fontsize=8)
+    dx.tick_params(labelsize=6)
+
+    # ------------------------------------------------------------------ side view (elevation)
+    ex = fig.add_axes([0.37, 0.615, 0.24, 0.255])
+    h_fx = n["fixture_height_m"]
+    z_tcp = n["start_cell_mm"][2] / 1000.0
+    ex.axhline(f.surface_z, color="black", lw=1.5)
+    wx = float(corners[:, 0].max() - corners[:, 0].min())  # the footprint's extent along cell x
+    ex.add_patch(Rectangle((-wx / 2, f.surface_z), wx, h_fx, facecolor=_FIXTURE, alpha=0.35, edgecolor=_FIXTURE))
+    r_sp = (sp.diameter / 2) if (sp is not None and sp.diameter) else 0.01
+    ex.add_patch(Rectangle((-r_sp, f.surface_z + h_fx), 2 * r_sp, z_tcp - f.surface_z - h_fx, color="#444"))
+    ex.plot(0, z_tcp, marker="o", color=_WORK, ms=6, zorder=5)
+    ex.annotate("", xy=(0.32, z_tcp), xytext=(0.32, f.surface_z), arrowprops={"arrowstyle": "<->", "lw": 0.9})
+    ex.text(0.34, (z_tcp + f.surface_z) / 2, f"TCP {1000 * (z_tcp - f.surface_z):.0f} mm\nabove the field", fontsize=7, va="center")
+    ex.annotate("", xy=(-0.25, f.surface_z + h_fx), xytext=(-0.25, f.surface_z), arrowprops={"arrowstyle": "<->", "lw": 0.9, "color": _FIXTURE})
+    ex.text(-0.27, f.surface_z + h_fx / 2, f"fixture\ntop\n{1000 * h_fx:.0f} mm", fontsize=7, va="center", ha="right", color=_FIXTURE)
+    if abs(d[2]) > 0.9:
+        ex.annotate("", xy=(0.12, z_tcp + 0.25 * np.sign(d[2])), xytext=(0.12, z_tcp),
+                    arrowprops={"arrowstyle": "-|>", "color": _LOAD, "lw": 2})
+        ex.text(0.16, z_tcp + 0.12 * np.sign(d[2]), word, fontsize=7, color=_LOAD, va="center")
+    ex.set_xlim(-0.75, 0.75)
+    ex.set_ylim(f.surface_z - 0.05, z_tcp + 0.35)
+    ex.set_aspect("equal")
+    ex.set_title("side view at the fixture, looking along +y (to scale)", fontsize=8)
+    ex.tick_params(labelsize=6)
+    ex.set_xticks([])
+
+    # ------------------------------------------------------------------ the numbers
+    fe = n["fixture_from_edges_mm"]
+    sc, sb = n["start_cell_mm"], n["start_base_mm"]
+    lines = [
+        ("Robot", [f"{n['robot']} runs the test; parked: {', '.join(n['parked']) or 'none'}"]),
+        ("Start pose (TCP)", [
+            f"cell  X {sc[0]:.1f}  Y {sc[1]:.1f}  Z {sc[2]:.1f} mm",
+            "      A {:.2f}  B {:.2f}  C {:.2f} deg".format(*(_z(v) for v in n["start_cell_abc_deg"])),
+            f"base  X {sb[0]:.1f}  Y {sb[1]:.1f}  Z {sb[2]:.1f} mm",
+            "      A {:.2f}  B {:.2f}  C {:.2f} deg".format(*(_z(v) for v in n["start_base_abc_deg"])),
+        ]),
+        ("Configuration (deg)", [
+            "  ".join(f"A{i + 1} {_z(v):.2f}" for i, v in enumerate(n["q_start_deg"][:3])),
+            "  ".join(f"A{i + 4} {_z(v):.2f}" for i, v in enumerate(n["q_start_deg"][3:])),
+            f"IK branch {n['branch']}",
+        ]),
+        ("Fixture", [
+            f"{motion.fixture.name or 'fixture'}: {1000 * n['fixture_footprint_m'][0]:.0f} x {1000 * n['fixture_footprint_m'][1]:.0f} mm, "
+            f"{1000 * n['fixture_height_m']:.0f} mm high, yaw {n['fixture_yaw_deg']:.1f} deg",
+            f"centre from the x = 0 edge {fe['x0']:.0f} mm (far edge {fe['x_far']:.0f} mm)",
+            f"centre from the y = 0 edge {fe['y0']:.0f} mm (far edge {fe['y_far']:.0f} mm)",
+            f"slots: x {_slot_text(s_x)}, y {_slot_text(s_y)}",
+        ]),
+    ]
+    if sp is not None:
+        lines.append(("Specimen", [", ".join(x for x in (
+            sp.material or "",
+            f"free length {1000 * sp.length:g} mm" if sp.length else "",
+            f"diameter {1000 * sp.diameter:g} mm" if sp.diameter else "") if x)]))
+    lines.append(("Load path", _load_text(motion) + [f"{word} (cell): {_direction_text(d)}"]))
+    crit = _criteria_text(motion)
+    if crit:
+        lines.append(("Stop the test when (F/T monitoring)", [c.strip() for c in crit]))
+    y = 0.875
+    for head, body in lines:
+        fig.text(0.66, y, head, fontsize=9.5, weight="bold")
+        y -= 0.027
+        for ln in body:
+            import textwrap
+
+            for k, part in enumerate(textwrap.wrap(ln, 58) or [""]):
+                fig.text(0.665 + (0.01 if k else 0.0), y, part, fontsize=8,
+                         family="monospace" if head.startswith(("Start", "Config")) else None)
+                y -= 0.024
+        y -= 0.012
+    fig.text(0.66, max(y, 0.04), "Positions: cell frame = field corner (0, 0), x along the length, z up.\n"
+             "Cell, tool, fixture data: the cell and motion files\n(ASSUMPTION / ESTIMATE marked there).",
+             fontsize=6.5, color="#555", va="top")
+    png, pdf = out / "setup.png", out / "setup.pdf"
+    from matplotlib.text import Text
+
+    from .files import atomic_path
+
+    for t in fig.findobj(Text):  # user text (names) is text, never mathtext: '$' is no markup
+        t.set_parse_math(False)
+    try:
+        with atomic_path(png) as tmp:  # never a truncated sheet under the final name
+            fig.savefig(tmp, dpi=dpi, format="png")
+        with atomic_path(pdf) as tmp:
+            fig.savefig(tmp, format="pdf")
+    finally:
+        plt.close(fig)
+    return {"setup.png": png, "setup.pdf": pdf, "numbers": n}

@@ -1,0 +1,871 @@
+"""Placement of a two-robot test in mode ``shared`` (``docs/two-robot.md``).
+
+Both robots grip one rigid yoke at two grip points; the specimen's upper end is clamped in the
+yoke at the *load point*; the lower end in the fixture on the field, straight below. The search
+reuses the one-robot placement's pieces (:mod:`casp_twin.placement.search`): the load schedule
+(:func:`~casp_twin.placement.search.make_schedule`, the required wrench raised to the termination
+values), the fixture footprint rule, the IK branch stepping of the path check and the
+singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorithm:
+
+1. Load points over the field: the slot crossings (the fixture is bolted to the slots), at the
+   motion's start height(s), fixture footprint inside the field.
+2. Each robot's grip point follows the load point rigidly (``p_i = p + d(k) + R(k) g_i``, TCP
+   orientation the load frame's). For each robot, every IK branch at its grip point is walked
+   along the whole load path (step default 1 mm / 0.5 deg): the same branch, the solution
+   nearest the previous configuration, no joint step over ``max_joint_step`` (5 deg), inside
+   the joint limits (:func:`casp_twin.placement.search._path_check`).
+3. Every pair of surviving branches (one per robot) gets the two-robot margin at every step:
+   the split of the required wrench (:mod:`casp_twin.placement.split`; ``optimal``: an LP per step,
+   or fixed fractions) and each robot's margin for its share; the smaller is the two-robot
+   margin. A robot near a singularity (condition number over its ``cond_max``) gives 0, as in
+   one-robot placement. Screening evaluates the LP at a few coarse steps, pairs taken in the
+   order of a cheap upper bound of the LP (duality with the direction of the required wrench),
+   stopping when no unevaluated pair can beat the ones kept. The LPs of all steps and pairs
+   share one pool of optimal bases (:class:`casp_twin.placement.split.SplitBases`): a step a seen
+   basis certifies optimal is answered without the solver, with the solver's margins
+   (:func:`casp_twin.placement.split.optimal_split`); the steps printed (start, minima) are solved.
+4. The best pairs are checked at every step, ranked by the smallest two-robot margin along the
+   path, and walked through the collision check (start and every step: each robot against the
+   other at its configuration of that step, the field, the fixture, the specimen and itself;
+   :class:`casp_twin.engines.collision.CollisionWorld`) until ``top_k`` collision-free ones are found.
+   The check is batched (:func:`path_collision_shared`: steps proven free are skipped, the
+   others get the full check in order: the same answer).
+5. The same motion without its ``two_robot`` block goes through one-robot placement
+   (:func:`casp_twin.placement.search.place`, no collision check, no fallbacks) so the answer can say
+   whether one robot alone would carry it.
+
+Not modelled: the yoke's own body in the collision world (its weight is in the load when the
+motion gives ``yoke.mass_kg``), the approach of both robots (planning is not built for two
+robots yet).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..kernels import kinematics as _kin
+from ..kernels.ik import LABELS
+from ..models.poses import pose_dict
+from ..models.two_robot import G
+from .split import RobotStatics, SplitBases, adjoint_to, fraction_split, optimal_split
+from .split import _block_rot as _blockrot
+
+__all__ = ["RobotPart", "SharedCandidate", "SharedResult", "format_shared", "path_collision_shared", "place_shared", "shared_world"]
+
+_SCREEN_CHUNK = 16  # pairs screened in one batched split (the loop below takes them one by one)
+_MAX_WALK = 40  # pairs walked (collision check, then the fine split) after screening, best first
+
+_WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
+
+
+def _fin(v):
+    return float(v) if np.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class RobotPart:
+    """One robot's part of a shared placement.
+
+    Attributes:
+        robot: the cell's robot name. branch: IK branch label. T_base_start / T_cell_start:
+            (4, 4) TCP at the start in its base frame / the cell frame. Q: (S, 6) joint path
+            [rad]. margins: (S,) its margin for its share at each step. limiting: (S,) joint
+            1..6 that limits it (0: none). w_cell: (S, 6) its wrench at its TCP, cell axes
+            [N, N*m] (for the required load). R_cell_base: (3, 3).
+    """
+
+    robot: str
+    branch: str
+    T_base_start: np.ndarray
+    T_cell_start: np.ndarray
+    Q: np.ndarray
+    margins: np.ndarray
+    limiting: np.ndarray
+    w_cell: np.ndarray
+    R_cell_base: np.ndarray
+
+    @property
+    def q_start(self) -> np.ndarray:
+        return self.Q[0]
+
+    def w_base(self, k: int = 0) -> np.ndarray:
+        return _blockrot(self.R_cell_base.T) @ self.w_cell[k]
+
+    def to_json(self, with_path: bool = True) -> dict:
+        k = int(np.argmin(self.margins))
+        out = {
+            "robot": self.robot,
+            "branch": self.branch,
+            "start_pose": pose_dict(self.T_base_start),
+            "start_pose_cell": pose_dict(self.T_cell_start),
+            "q_start": [float(v) for v in self.Q[0]],
+            "q_start_deg": [math.degrees(float(v)) for v in self.Q[0]],
+            "min_margin": _fin(self.margins[k]),
+            "limiting_joint": int(self.limiting[k]) or None,
+            "wrench_start_cell": {n: float(v) for n, v in zip(_WNAMES, self.w_cell[0], strict=True)},
+            "wrench_start_base": {n: float(v) for n, v in zip(_WNAMES, self.w_base(0), strict=True)},
+            "wrench_units": "N (fx, fy, fz), N*m (ta, tb, tc): what the robot exerts at its TCP",
+        }
+        if with_path:
+            out["q_path"] = [[float(v) for v in q] for q in self.Q]
+        return out
+
+
+@dataclass(frozen=True)
+class SharedCandidate:
+    """A shared placement: the load point, both robots' parts and the margins along the path.
+
+    Attributes:
+        load_point: (3,) load point at the start, cell frame [m]. fixture_point: (x, y) [m]
+            cell frame. fixture_yaw [rad]. parts: (robot_1's, robot_2's) :class:`RobotPart`.
+        margin: (S,) the two-robot margin (the smaller of the two) at each step.
+        fraction: (S,) robot_1's share for a fraction split (NaN: optimal).
+        feasible: margin >= safety at every step and no collision. collision: why it collides,
+            or '' (not checked or collision-free).
+    """
+
+    load_point: np.ndarray
+    fixture_point: tuple[float, float]
+    fixture_yaw: float
+    parts: tuple[RobotPart, RobotPart]
+    margin: np.ndarray
+    fraction: np.ndarray
+    feasible: bool = False
+    collision: str = ""
+    max_cond: float = float("nan")  # the largest condition number of both robots along the path
+
+    @property
+    def min_margin(self) -> float:
+        return float(np.min(self.margin))
+
+    @property
+    def min_step(self) -> int:
+        return int(np.argmin(self.margin))
+
+    def to_json(self, cell=None, with_path: bool = True) -> dict:
+        from ..dryrun import slot_coordinates
+
+        out: dict[str, Any] = {
+            "feasible": bool(self.feasible),
+            "min_margin": _fin(self.min_margin),
+            "min_margin_step": self.min_step,
+            "load_point_cell": [float(v) for v in self.load_point],
+            "fixture_point": [float(v) for v in self.fixture_point],
+            "fixture_yaw_deg": math.degrees(self.fixture_yaw),
+            "max_condition_number": _fin(self.max_cond),
+            "robots": [p.to_json(with_path) for p in self.parts],
+        }
+        if cell is not None:
+            out["fixture_slot"] = slot_coordinates(cell, self.fixture_point)
+        if self.collision:
+            out["collision"] = self.collision
+        if with_path:
+            out["path"] = [
+                {"step": k, "margin": _fin(self.margin[k]), "margin_robot_1": _fin(self.parts[0].margins[k]),
+                 "margin_robot_2": _fin(self.parts[1].margins[k]),
+                 **({"fraction_robot_1": float(self.fraction[k])} if np.isfinite(self.fraction[k]) else {})}
+                for k in range(len(self.margin))
+            ]
+        return out
+
+
+@dataclass
+class SharedResult:
+    """The answer of :func:`place_shared`. ``single``: the one-robot placement of the same
+    motion (``feasible``, ``min_margin``, ``message``), or None when not compared."""
+
+    motion: str
+    feasible: bool
+    best: SharedCandidate | None
+    alternatives: list[SharedCandidate]
+    safety: float
+    step: float
+    split: str
+    closest: SharedCandidate | None = None
+    single: dict | None = None
+    message: str = ""
+    suggestions: list[dict] = field(default_factory=list)
+    collision: dict | None = None
+    stats: dict = field(default_factory=dict)
+    yoke: dict = field(default_factory=dict)
+    required: tuple = ()  # (6,) the wrench both robots exert together at the load point, cell axes [N, N*m]
+
+    def to_json(self, cell=None) -> dict:
+        out: dict[str, Any] = {"motion": self.motion, "two_robot_mode": "shared", "feasible": self.feasible,
+                               "safety": self.safety, "step": self.step, "split": self.split, "yoke": self.yoke,
+                               "required_wrench_cell": {n: float(v) for n, v in zip(_WNAMES, self.required, strict=True)} if len(self.required) else None}
+        if self.best is not None:
+            out.update(self.best.to_json(cell, with_path=True))
+            out["feasible"] = self.feasible
+        else:
+            out.update({"robots": [], "min_margin": None, "load_point_cell": None, "fixture_point": None, "path": []})
+            if self.closest is not None:
+                out["closest"] = self.closest.to_json(cell, with_path=False)
+        out["alternatives"] = [c.to_json(cell, with_path=False) for c in self.alternatives]
+        out["single_robot"] = self.single
+        out["message"] = self.message
+        out["suggestions"] = list(self.suggestions)
+        out["collision_rejected"] = self.collision
+        out["stats"] = self.stats
+        return out
+
+
+# --------------------------------------------------------------------------- statics helpers
+
+
+def _statics(robot, Q: np.ndarray):
+    """J (N, 6, 6), holding torque g (N, 6) (counterbalance included, as Robot.wrench_margin)
+    and the singular mask (N,) at configurations ``Q`` (N, 6)."""
+    J = robot.jacobian(Q, check=False)
+    g = robot.gravity_torque(Q, counterbalance=True, check=False)
+    cond = _kin.condition_number(J, robot.char_length)
+    sing = ~(cond <= robot.cond_max)
+    return J, g, sing, cond
+
+
+def _upper_bound(robot, J, g, R_cb, p_tcp, p_load, w):
+    """Support value ``h(c) = max c . Ad w_i`` over robot i's feasible wrenches, for the
+    direction ``c = w / |w|`` (cell axes at the load point); ``(h_1 + h_2) / |w|`` bounds the
+    two-robot margin from above (LP duality). Shapes: J (N, 6, 6), g (N, 6), p (N, 3)."""
+    nw = float(np.linalg.norm(w))
+    c = w / nw
+    Ad = adjoint_to(p_tcp, p_load)  # (N, 6, 6)
+    M = np.einsum("nij,il->njl", J, _blockrot(R_cb.T))  # tau - g = M w_cell
+    v = np.einsum("nji,j->ni", Ad, c)  # Ad^T c
+    with np.errstate(all="ignore"):
+        try:
+            a = np.linalg.solve(np.transpose(M, (0, 2, 1)), v[..., None])[..., 0]  # M^-T Ad^T c
+        except np.linalg.LinAlgError:
+            a = np.full_like(v, np.inf)
+    up = robot.tau_max - g
+    lo = robot.tau_min - g
+    h = np.sum(np.maximum(a * up, a * lo), axis=1)
+    bad = ~np.all((up >= 0) & (lo <= 0), axis=1) | ~np.all(np.isfinite(a), axis=1)
+    return np.where(bad, np.inf, h) / nw
+
+
+# --------------------------------------------------------------------------- the search
+
+
+class _Problem:
+    """The motion in the cell frame and per robot, independent of the load point."""
+
+    def __init__(self, cell, motion, rctx, step, astep):
+        from .search import make_schedule
+
+        spec = motion.two_robot
+        self.cell, self.motion, self.rctx, self.spec = cell, motion, rctx, spec
+        sched = make_schedule(motion, step, astep)  # in robot_1's base frame (docs/two-robot.md)
+        self.sched = sched
+        Rb1 = rctx[0].T_cell_base[:3, :3]
+        self.R0c = Rb1 @ sched.R0
+        self.Rc = np.einsum("ij,kjl,ml->kim", Rb1, sched.R, Rb1)
+        self.dc = sched.d @ Rb1.T
+        w = _blockrot(Rb1) @ sched.w
+        self.w_specimen = w.copy()
+        w[2] += spec.yoke_mass * G  # the robots hold the yoke up (gravity along cell -z)
+        self.w = w
+        bx = tuple(float(rc.T_cell_base[0, 3]) for rc in rctx)
+        self.grips = spec.grips_cell(self.R0c, bx)  # (2, 3) cell axes, at the start
+        self.S = sched.n + 1
+        self.bases = SplitBases()  # the split LP's optimal bases, shared by every step and pair
+        # per robot: the schedule of its grip point in its own base frame
+        self.scheds = []
+        from .search import Schedule
+
+        for i, rc in enumerate(rctx):
+            Rb = rc.T_cell_base[:3, :3]
+            gk = np.einsum("kij,j->ki", self.Rc, self.grips[i])  # (S, 3) grip offset along the path
+            d_i = (self.dc + gk - self.grips[i]) @ Rb  # Rb^T (...)
+            R_i = np.einsum("ji,kjl,lm->kim", Rb, self.Rc, Rb)
+            self.scheds.append(Schedule(Rb.T @ self.R0c, d_i, R_i, np.zeros(6), np.eye(3)))
+
+    def grip_cell(self, i: int, P: np.ndarray) -> np.ndarray:
+        """(N, S, 3) robot i's TCP along the path for load points ``P`` (N, 3), cell frame."""
+        gk = np.einsum("kij,j->ki", self.Rc, self.grips[i])
+        return P[:, None, :] + self.dc[None] + gk[None]
+
+    def load_cell(self, P: np.ndarray) -> np.ndarray:
+        """(N, S, 3) the load point along the path."""
+        return P[:, None, :] + self.dc[None]
+
+
+def _robot_paths(prob: _Problem, i: int, P: np.ndarray, mjs: float, idx: np.ndarray):
+    """Robot i's branches at its grip point for load points ``P`` (N, 3), walked along the
+    path steps ``idx`` (ascending from 0; the joint-step bound scales with the gap). Returns
+    ``(n, code, Q, p0, q0)`` of every branch that stays on one branch inside the limits: load
+    point index (M,), branch code (M,), joint path (M, len(idx), 6), start TCP in the base
+    frame (M, 3) and start configuration (M, 6)."""
+    from .search import FAIL_NONE, _path_check
+
+    rc = prob.rctx[i]
+    Tb = np.linalg.inv(rc.T_cell_base)
+    p0 = (P + prob.grips[i]) @ Tb[:3, :3].T + Tb[:3, 3]
+    T = np.tile(np.eye(4), (len(P), 1, 1))
+    T[:, :3, :3] = prob.scheds[i].R0
+    T[:, :3, 3] = p0
+    qs, ok = rc.robot.ik_batch(T)
+    n, b = np.nonzero(ok)
+    if len(n) == 0:
+        return n, b, np.zeros((0, len(idx), 6)), np.zeros((0, 3)), np.zeros((0, 6))
+    _m, _j, fail, Q, _M, _L = _path_check(rc, p0[n], b, qs[n, b], prob.scheds[i], idx, mjs, keep=True)
+    keep = fail == FAIL_NONE
+    return n[keep], b[keep], Q[keep], p0[n][keep], qs[n, b][keep]
+
+
+def _full_path(prob: _Problem, i: int, p0, code, q0, mjs: float):
+    """One branch path of robot i at every step (S, 6), or None when it fails there."""
+    from .search import FAIL_NONE, _path_check
+
+    _m, _j, fail, Q, _M, _L = _path_check(prob.rctx[i], p0[None], np.array([code]), q0[None], prob.scheds[i],
+                                          np.arange(prob.S), mjs, keep=True)
+    return Q[0] if fail[0] == FAIL_NONE else None
+
+
+def _split_at(prob: _Problem, stat, P_load, p1, p2, fraction, solver_rows=()):
+    """The split at K (pair, step) rows: ``stat`` = ((J1, g1, s1), (J2, g2, s2)) each (K, ...),
+    load point ``P_load`` (K, 3), TCPs p1, p2 (K, 3). Singular rows get margin 0.
+    ``solver_rows``: rows the optimal split gives to the LP solver first (:func:`optimal_split`)."""
+    rob = []
+    for st_i, rc, p in zip(stat, prob.rctx, (p1, p2), strict=True):
+        rob.append(RobotStatics(st_i[0], st_i[1], rc.robot.tau_min, rc.robot.tau_max, rc.T_cell_base[:3, :3], p))
+    w = np.broadcast_to(prob.w, (len(P_load), 6))
+    sp = optimal_split(rob, w, P_load, prob.bases, solver_rows) if fraction is None else fraction_split(rob, w, P_load, fraction)
+    sing = stat[0][2] | stat[1][2]
+    margins = np.where(sing[:, None], 0.0, sp.margins)
+    return margins, np.where(sing[:, None], -1, sp.limiting), sp.w, sp.fraction
+
+
+def place_shared(
+    cell,
+    motion,
+    *,
+    top_k: int = 3,
+    step: float = 0.001,
+    safety: float = 1.0,
+    angle_step_deg: float = 0.5,
+    max_joint_step_deg: float = 5.0,
+    collision: bool = True,
+    margin: float = 0.02,
+    compare_single: bool = True,
+    fallbacks: bool = True,
+    max_screen: int = 400,
+) -> SharedResult:
+    """Place a two-robot motion of mode ``shared`` (module doc); ranked, top ``top_k``.
+
+    Args:
+        cell: a :class:`casp_twin.models.cell.Cell` with at least two robots (its first two take the
+            roles robot_1 and robot_2). motion: a :class:`casp_twin.models.motion.Motion` with a
+            ``two_robot`` block.
+        step: path step [m]; angle_step_deg: rotary step [deg]; safety: the required
+            two-robot margin at every step; max_joint_step_deg: the largest joint change
+            between two steps [deg]; collision / margin: the collision check and its clearance
+            [m]; compare_single: also run one-robot placement of the same motion;
+            fallbacks: when nothing is feasible, try the optimal split (for a fixed one) and a
+            1.5x / 0.6x yoke span (for ``span_m``), at steps of at least 5 mm, as suggestions.
+    """
+    from .search import _check_path_options, _fixture_yaw, _footprint_ok, _robot_ctx
+
+    t0 = time.perf_counter()
+    spec = getattr(motion, "two_robot", None)
+    if spec is None:
+        raise InputError(f"{motion.source or motion.name}: has no two_robot block; use casp_twin.placement.search.place for one robot")
+    top_k, step, safety, astep, mjs, margin = _check_path_options(top_k, step, safety, angle_step_deg, max_joint_step_deg, margin)
+    names = list(cell.robot_names)
+    if len(names) < 2:
+        raise InputError(f"two_robot mode shared needs a cell with two robots, {cell.name if hasattr(cell, 'name') else 'the cell'} has {len(names)}")
+    rctx = _robot_ctx(cell, names[:2])
+    prob = _Problem(cell, motion, rctx, step, astep)
+    stats: dict = {"path_steps": prob.S}
+    fraction = spec.fraction
+
+    # 1. load points: slot crossings at the start height(s), footprint inside the field
+    fld = cell.field
+    nx, ny = fld.slot_counts
+    X, Y = np.meshgrid(fld.slot_offset[0] + np.arange(nx) * fld.slot_pitch[0], fld.slot_offset[1] + np.arange(ny) * fld.slot_pitch[1])
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    yaw = _fixture_yaw(rctx[0].T_cell_base, prob.sched.R0)
+    fp = motion.fixture.footprint
+    xy = xy[_footprint_ok(fld, xy, (fp[0] / 2, fp[1] / 2), yaw)]
+    lo, hi = motion.z_interval
+    zs = [lo] if hi <= lo else list(np.linspace(lo, hi, max(1, math.ceil((hi - lo) / 0.05 - 1e-9)) + 1))
+    z0 = float(rctx[0].T_cell_base[2, 3])
+    P = np.vstack([np.column_stack([xy, np.full(len(xy), z + z0)]) for z in zs])
+    P = P[P[:, 2] - fld.surface_z >= motion.fixture.height - 1e-9]  # the load point above the fixture
+    stats["load_points"] = len(P)
+
+    # 2. each robot's branches along the path at coarse steps (all steps for the ones walked)
+    kc = prob.sched.coarse(0.02, math.radians(10.0), motion)
+    paths = [_robot_paths(prob, i, P, mjs, kc) for i in range(2)]
+    stats["branch_paths"] = [len(p[0]) for p in paths]
+    by_point = [dict() for _ in range(2)]
+    for i in range(2):
+        for m, n in enumerate(paths[i][0]):
+            by_point[i].setdefault(int(n), []).append(m)
+    pairs = np.array([(n, a, b) for n in sorted(set(by_point[0]) & set(by_point[1])) for a in by_point[0][n] for b in by_point[1][n]], dtype=int).reshape(-1, 3)
+    stats["pairs"] = len(pairs)
+    if len(pairs) == 0:
+        res = SharedResult(motion.name, False, None, [], safety, step, _split_text(spec), stats=stats, yoke=spec.to_json(),
+                           required=tuple(float(v) for v in prob.w))
+        res.message = "infeasible: no load point over the field lets both robots reach their grip points on one IK branch each along the whole path"
+        return _finish(res, cell, motion, prob, compare_single, step, safety, t0)
+
+    # statics of every surviving branch path
+    stat = []
+    for i in range(2):
+        Q = paths[i][2]
+        J, g, s, _c = _statics(rctx[i].robot, Q.reshape(-1, 6))
+        stat.append((J.reshape(len(Q), len(kc), 6, 6), g.reshape(len(Q), len(kc), 6), s.reshape(len(Q), len(kc))))
+    G1 = prob.grip_cell(0, P)[:, kc]
+    G2 = prob.grip_cell(1, P)[:, kc]
+    L = prob.load_cell(P)[:, kc]
+
+    def rows(sel_pairs):
+        """Statics and points at (pair, coarse step) rows, flattened (len(sel) * len(kc))."""
+        n, a, b = sel_pairs[:, 0], sel_pairs[:, 1], sel_pairs[:, 2]
+        st = tuple((s[0][ix].reshape(-1, 6, 6), s[1][ix].reshape(-1, 6), s[2][ix].reshape(-1)) for s, ix in ((stat[0], a), (stat[1], b)))
+        return st, L[n].reshape(-1, 3), G1[n].reshape(-1, 3), G2[n].reshape(-1, 3)
+
+    # 3. screening: exact split at coarse steps, pairs in the order of the upper bound
+    st, pl, p1, p2 = rows(pairs)
+    ub = _upper_bound(rctx[0].robot, st[0][0], st[0][1], rctx[0].T_cell_base[:3, :3], p1, pl, prob.w) + _upper_bound(rctx[1].robot, st[1][0], st[1][1], rctx[1].T_cell_base[:3, :3], p2, pl, prob.w)
+    if fraction is not None:  # a fixed split: each robot's own bound over its share
+        ub = np.full_like(ub, np.inf)
+    ub = np.where(st[0][2] | st[1][2], 0.0, ub).reshape(len(pairs), len(kc)).min(axis=1)
+    order = np.argsort(-ub, kind="stable")
+    n_keep = 2 * top_k + 2
+    screened = np.full(len(pairs), -np.inf)
+    done = 0
+    ahead: dict = {}  # pair -> its screened margin, computed in chunks of the order (one batched split each)
+    for pos, j in enumerate(order):
+        kept = np.sort(screened[np.isfinite(screened)])[::-1]
+        if done >= min(max_screen, len(pairs)) or (len(kept) >= n_keep and kept[n_keep - 1] >= ub[j]):
+            break
+        if j not in ahead:
+            chunk = order[pos : pos + _SCREEN_CHUNK]
+            m, *_ = _split_at(prob, *rows(pairs[chunk]), fraction)
+            ahead.update(zip(chunk.tolist(), m.reshape(len(chunk), -1).min(axis=1).tolist(), strict=True))
+        screened[j] = ahead[j]
+        done += 1
+    stats["screened"] = done
+
+    # 4. the fine check at every step, in the order of the screened margin (an upper bound of
+    # the path's: it is the minimum over a subset of the steps), then the collision check;
+    # stops once top_k collision-free placements are found that no unchecked pair can beat
+    # ties (mirror placements, wrist-flip twins) in a fixed order: smaller fixture x, y first
+    pn = P[pairs[:, 0]]
+    order = np.lexsort((paths[1][1][pairs[:, 2]], paths[0][1][pairs[:, 1]], np.round(pn[:, 1], 6), np.round(pn[:, 0], 6),
+                        -np.round(np.where(np.isfinite(screened), screened, -1e300), 6)))
+    order = [int(j) for j in order if np.isfinite(screened[j])][:_MAX_WALK]
+    cands: list[SharedCandidate] = []
+    coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
+    robots_cc = None
+    first_hit = None  # (pair, paths, reason) of the best colliding pair
+    full: dict = {}
+    stats["fine_path_failed"] = 0
+    for j in order:
+        good = sorted((c for c in cands if c.feasible), key=lambda c: -c.min_margin)
+        if len(good) >= top_k and good[top_k - 1].min_margin >= screened[j] * (1 - 1e-9):  # none left can beat them
+            break
+        n, a, b = (int(v) for v in pairs[j])
+        Qs = []
+        for i, m in ((0, a), (1, b)):
+            if (i, m) not in full:
+                full[(i, m)] = _full_path(prob, i, paths[i][3][m], int(paths[i][1][m]), paths[i][4][m], mjs)
+            Qs.append(full[(i, m)])
+        if Qs[0] is None or Qs[1] is None:  # a joint jump or IK gap between the coarse steps
+            stats["fine_path_failed"] += 1
+            continue
+        codes = (int(paths[0][1][a]), int(paths[1][1][b]))
+        if collision and screened[j] >= safety:  # only placements that may carry the load
+            if robots_cc is None:
+                from .search import _cached_robot
+
+                robots_cc = {pl.name: _cached_robot(pl) for pl in cell.robots}
+            fxy = (float(P[n][0]), float(P[n][1]))
+            env = shared_world(cell, robots_cc, motion, fxy, yaw, P[n], margin, allowed=[(rctx[0].name, rctx[1].name)])
+            hit = _path_collision(lambda fxy=fxy, n=n, rcc=robots_cc: shared_world(cell, rcc, motion, fxy, yaw, P[n], margin),
+                                  [(rctx[0].name, Qs[0]), (rctx[1].name, Qs[1])], env)
+            coll["checked"] += 1
+            if hit is not None:
+                reason = _hit_text(hit, margin)
+                coll["rejected"] += 1
+                coll["reasons"].append({"fixture_point": [float(P[n][0]), float(P[n][1])],
+                                        "branches": [LABELS[codes[0]], LABELS[codes[1]]],
+                                        "screened_margin": _fin(screened[j]), **hit, "reason": reason})
+                if first_hit is None:
+                    first_hit = (n, codes, Qs, reason)
+                continue
+        cands.append(_fine(prob, P[n], codes, Qs, yaw, fraction, safety))
+    stats["verified"] = len(cands)
+    stats["split_lp_solved"] = prob.bases.solved  # steps given to linprog (optimal split)
+    stats["split_certified"] = prob.bases.verified  # steps answered by a certified basis
+    cands.sort(key=_rank_key)
+    feas = [c for c in cands if c.feasible][:top_k]
+    if not feas and first_hit is not None:  # the best colliding one, checked at every step, for the report
+        n, codes, Qs, reason = first_hit
+        c = _fine(prob, P[n], codes, Qs, yaw, fraction, safety)
+        cands = sorted(cands + [replace(c, feasible=False, collision=reason)], key=_rank_key)
+    res = SharedResult(motion.name, bool(feas), feas[0] if feas else None, feas[1:top_k], safety, step, _split_text(spec),
+                       collision=coll, stats=stats, yoke=spec.to_json(), required=tuple(float(v) for v in prob.w))
+    if not feas:
+        res.closest = cands[0] if cands else None
+    b = res.best
+    if b is not None:
+        k = b.min_step
+        res.message = (
+            f"feasible shared: {b.parts[0].robot} {b.parts[0].branch} and {b.parts[1].robot} {b.parts[1].branch}, "
+            f"two-robot margin {b.min_margin:.3f} (smallest at step {k}) along {prob.S} steps"
+        )
+        if coll is not None:
+            res.message += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+    elif coll is not None and coll["rejected"]:
+        res.message = (f"infeasible: all {coll['checked']} placements checked that may carry the load (screened margin >= {safety:g}) "
+                       f"collide (clearance {margin:g} m); the best: {coll['reasons'][0]['reason']}")
+    elif res.closest is not None:
+        c = res.closest
+        res.message = f"infeasible: the best two-robot margin over the field is {c.min_margin:.3f} < safety {safety:g} (at step {c.min_step})"
+        if c.min_margin > 0:
+            res.suggestions.append({"change": f"reduce the load to {c.min_margin / safety:.3f} x the required (the best shared placement's margin at safety {safety:g})",
+                                    "min_margin": c.min_margin, "feasible": False, "step": step})
+    else:
+        res.message = "infeasible: no pair of branches found"
+    if not res.feasible and fallbacks:
+        t1 = time.perf_counter()
+        res.suggestions = _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg) + res.suggestions
+        stats["fallbacks_s"] = time.perf_counter() - t1
+    return _finish(res, cell, motion, prob, compare_single, step, safety, t0)
+
+
+def _fine(prob, p_load, codes, Qs, yaw, fraction, safety) -> SharedCandidate:
+    """The split and both margins at every step of one branch pair: load point ``p_load``
+    (3,) [m, cell], branch codes, joint paths ``Qs`` ((S, 6), (S, 6))."""
+    P1 = p_load[None]
+    pts = [prob.grip_cell(i, P1)[0] for i in range(2)]
+    stat = [_statics(prob.rctx[i].robot, Qs[i]) for i in range(2)]
+    L = prob.load_cell(P1)[0]
+    m, lim, w, fr = _split_at(prob, stat, L, pts[0], pts[1], fraction, solver_rows=(0,))
+    if fraction is None:
+        # the steps the answer prints (the start; each minimum and its limiting joint, a tie
+        # between joints at their limits there) as the LP solver gives them, the same numbers
+        # as a solver at every step; the others are certified (optimal_split)
+        rows = sorted({int(np.argmin(m.min(axis=1))), int(np.argmin(m[:, 0])), int(np.argmin(m[:, 1]))} - {0})
+        if rows:
+            sub = [tuple(a[rows] for a in s) for s in stat]
+            m2, lim2, w2, _ = _split_at(prob, sub, L[rows], pts[0][rows], pts[1][rows], None, solver_rows=range(len(rows)))
+            m[rows], lim[rows], w[rows] = m2, lim2, w2
+    parts = []
+    for i in range(2):
+        rc = prob.rctx[i]
+        Tc = np.eye(4)
+        Tc[:3, :3] = prob.R0c
+        Tc[:3, 3] = pts[i][0]
+        Tb = np.linalg.inv(rc.T_cell_base) @ Tc
+        parts.append(RobotPart(rc.name, LABELS[codes[i]], Tb, Tc, Qs[i], m[:, i], lim[:, i] + 1, w[:, i], rc.T_cell_base[:3, :3]))
+    mm = m.min(axis=1)
+    cond = max(float(np.max(s[3])) for s in stat)
+    return SharedCandidate(p_load.copy(), (float(p_load[0]), float(p_load[1])), yaw, tuple(parts), mm, fr,
+                           feasible=bool(np.min(mm) >= safety), max_cond=cond)
+
+
+def _rank_key(c: SharedCandidate):
+    """Largest smallest margin first; ties (the cell's mirror symmetry, wrist-flip twins) by the
+    better-conditioned pair, then the smaller fixture x, y and the branch labels."""
+    return (-round(c.min_margin, 6), round(c.max_cond, 3), round(c.fixture_point[0], 6), round(c.fixture_point[1], 6),
+            tuple(p.branch for p in c.parts))
+
+
+def _hit_text(hit: dict, margin: float) -> str:
+    where = "the start" if hit["step"] == 0 else f"load-path step {hit['step']}"
+    pa, pb = hit["closest"] or hit["pairs"][0]
+    d = "overlapping" if hit["distance_m"] < 0 else f"{1000 * hit['distance_m']:.1f} mm apart"
+    return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
+
+
+def _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg) -> list[dict]:
+    """Other yoke set-ups of the same motion, each placed at steps of at least 5 mm."""
+    trials = []
+    if spec.split != "optimal":
+        trials.append(("split: optimal instead of fixed fractions (the robots share all six components)", replace(spec, split="optimal")))
+    if spec.span is not None:
+        for f in (1.5, 0.6):
+            s = round(min(6.0, max(0.05, spec.span * f)), 3)
+            if s != spec.span:
+                trials.append((f"yoke span_m: {s:g} instead of {spec.span:g} m (same yoke mass)", replace(spec, span=s)))
+    st = max(step, 0.005)
+    out = []
+    for text, sp in trials:
+        r = place_shared(cell, replace(motion, two_robot=sp), top_k=1, step=st, safety=safety, angle_step_deg=angle_step_deg,
+                         max_joint_step_deg=max_joint_step_deg, collision=collision, margin=margin, compare_single=False, fallbacks=False)
+        c = r.best or r.closest
+        out.append({"change": text, "min_margin": None if c is None else c.min_margin, "feasible": bool(r.feasible), "step": st,
+                    "collision_checked": bool(collision), "fixture_point": None if c is None else list(c.fixture_point)})
+    out.sort(key=lambda s: (not s["feasible"], -(s["min_margin"] or 0.0)))
+    return out
+
+
+def _split_text(spec) -> str:
+    return "optimal" if spec.split == "optimal" else f"fixed {spec.split[0]:g} / {spec.split[1]:g}"
+
+
+def _finish(res: SharedResult, cell, motion, prob, compare_single, step, safety, t0) -> SharedResult:
+    if compare_single:
+        from .search import place
+
+        t1 = time.perf_counter()
+        single = place(cell, replace(motion, two_robot=None), top_k=1, step=step, safety=safety, fallbacks=False, collision=False)
+        m = single.best.min_margin if single.best is not None else (single.closest.min_margin if single.closest is not None else 0.0)
+        res.single = {"feasible": bool(single.feasible), "min_margin": _fin(m), "message": single.message,
+                      "note": "one robot, yoke weight not included, collisions not checked"}
+        res.stats["single_s"] = time.perf_counter() - t1
+        if res.feasible and not single.feasible:
+            res.message += f"; one robot alone cannot carry it (best one-robot margin {m:.3f} < {safety:g}): shared is needed"
+        elif res.feasible and single.feasible:
+            res.message += f"; one robot alone would carry it too (one-robot margin {m:.3f})"
+    res.stats["total_s"] = time.perf_counter() - t0
+    return res
+
+
+# --------------------------------------------------------------------------- collisions
+
+
+def shared_world(cell, robots: dict, motion, fixture_point, fixture_yaw: float, load_point, margin: float = 0.02,
+                 allowed=()):
+    """The collision world of a shared placement: the cell (both robots), the fixture box on
+    the field at ``fixture_point`` (x, y) [m] turned by ``fixture_yaw`` [rad], and the specimen
+    from the fixture top to ``load_point`` (3,) [m, cell] (ASSUMPTION: the yoke clamps the
+    specimen's upper end there). Nothing is allowed: the robots grip the yoke, not the
+    specimen. The yoke itself is not in the world. ``allowed``: name pairs never checked
+    (:meth:`casp_twin.engines.collision.CollisionWorld.from_cell`; the robots' pair for the batched
+    check of :func:`path_collision_shared`)."""
+    from ..engines.collision import CollisionWorld
+    from ..procedure.fixture_world import SPECIMEN_DIAMETER
+
+    f = cell.field
+    lx, ly = motion.fixture.footprint
+    h = motion.fixture.height
+    fx, fy = (float(v) for v in fixture_point)
+    fixture = ((fx, fy, f.surface_z + h / 2), (lx, ly, h), float(fixture_yaw))
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
+    p_bot = np.array([fx, fy, f.surface_z + h])
+    specimen = (p_bot, np.asarray(load_point, dtype=float), diam / 2)
+    return CollisionWorld.from_cell(cell, robots, fixtures=[fixture], specimens=[specimen], margin=margin, allowed=allowed)
+
+
+def path_collision_shared(world, paths, env_world=None, batched: bool = True) -> dict | None:
+    """``paths``: ``[(robot name, Q (S, 6)), (robot name, Q (S, 6))]``. None when both robots
+    keep the world's margin at every step (start included), each checked with the other at its
+    configuration of the same step; else the first violation ``{"step", "robot", "pairs",
+    "closest", "distance_m"}`` (-1: overlapping).
+
+    ``env_world``: the same world with the two robots' pair allowed (:func:`shared_world`
+    with ``allowed=[(a, b)]``); with it, the steps proven free are skipped: each robot
+    against itself and everything but the other robot for all steps in one batched pass
+    (:meth:`~casp_twin.engines.collision.CollisionWorld.valid_many`, the same verdicts as
+    ``is_valid``), and the two robots against each other where the bounding spheres of every
+    pair of their shapes that is not allowed are at least the margin apart (a sphere bounds
+    its shape, so such pairs are farther apart than the margin). A step's verdict is the AND
+    over its pairs, so a step passing both is valid in the full check; every other step gets
+    the full check of ``world`` below, in order, so the answer (None or the first violation)
+    is the one of the full check at every step. Without ``env_world`` the batched pass runs in
+    ``world`` itself with the robots' pair allowed for that pass (its allowed list restored
+    after). ``batched`` False: the full check at every step (the reference)."""
+    if not batched:
+        return _path_collision(lambda: world, paths, None)
+    if env_world is not None and env_world.margin != world.margin:
+        env_world = None  # not the same world: the pass in world itself
+    return _path_collision(lambda: world, paths, env_world if env_world is not None else _SAME)
+
+
+_SAME = object()  # _path_collision: the batched pass in the full world itself
+
+
+def _path_collision(make_world, paths, env_world=None) -> dict | None:
+    """:func:`path_collision_shared`; the full world built by ``make_world()`` only when a
+    step needs the full check. When the bounding spheres do not prove the start free between
+    the robots, or the batched pass runs in the full world itself, the start gets the full
+    check first (a placement rejected there, the common case, then costs one check, as
+    without the batch)."""
+    (na, Qa), (nb, Qb) = paths
+    world = None
+    todo = range(len(Qa))
+    if env_world is _SAME and len(Qa) <= 2:
+        env_world = None  # nothing to batch
+    if env_world is not None:
+        same = env_world is _SAME
+        if same:
+            world = env_world = make_world()
+        m = env_world.margin
+        gap = _robot_pair_gap(env_world, na, Qa, nb, Qb, allowed=same)
+        done = 0
+        if len(Qa) and (same or not gap[0] >= m):  # (the world at hand: its start first, always)
+            world = make_world() if world is None else world
+            hit = _full_step(world, na, Qa[0], nb, Qb[0], 0)
+            if hit is not None:
+                return hit
+            done = 1
+        # the full check moves robot nb with set_q (limits checked): a step with nb out of its
+        # limits goes to the full check, which raises there as before
+        free = _q_in_limits(env_world, nb, Qb)
+        free &= _env_valid(env_world, na, Qa, nb, Qb, m, same)
+        free &= gap >= m
+        free[:done] = True
+        todo = np.flatnonzero(~free)
+        if len(todo) == 0:
+            return None
+    world = make_world() if world is None else world
+    for k in todo:
+        hit = _full_step(world, na, Qa[k], nb, Qb[k], int(k))
+        if hit is not None:
+            return hit
+    return None
+
+
+def _full_step(world, na: str, qa, nb: str, qb, k: int) -> dict | None:
+    """The full check of one step ``k``: robot nb moved to ``qb``, then each robot checked with
+    the other where it is (robot na at ``qa``); the first violation or None."""
+    world.set_q(nb, qb)
+    for name, q in ((na, qa), (nb, qb)):
+        if world.is_valid(name, q):
+            continue
+        rep = world.check(name, q)
+        if rep.ok:
+            continue
+        return {"step": k, "robot": name, "pairs": [list(p) for p in rep.pairs],
+                "closest": list(rep.closest) if rep.closest else None, "distance_m": float(rep.min_distance)}
+    return None
+
+
+def _env_valid(world, na: str, Qa, nb: str, Qb, m: float, same: bool) -> np.ndarray:
+    """(S,) each robot valid against itself and everything but the other robot (valid_many),
+    in a world whose robots' pair is allowed, or (``same``) in ``world`` with that pair
+    allowed for this pass and its allowed list restored after; all False (no proof) when the
+    world's layout is not the one this reads."""
+    if not same:
+        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
+    try:
+        saved = set(world._allowed_links)
+        restore = world._rebuild_allow
+    except AttributeError:
+        return np.zeros(len(Qa), dtype=bool)
+    try:
+        world.allow(na, nb)
+        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
+    finally:
+        world._allowed_links = saved
+        restore()
+
+
+def _q_in_limits(world, name: str, Q: np.ndarray) -> np.ndarray:
+    """(S,) True where ``Q[k]`` is finite and inside robot ``name``'s joint limits (the test of
+    :meth:`casp_twin.models.robot.Robot.check_q`); False everywhere when the world's layout is not the
+    one this reads."""
+    try:
+        r = world._robots[name].robot
+        Q = np.asarray(Q, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.all(np.isfinite(Q), axis=1) & np.all((Q >= r.lower - 1e-9) & (Q <= r.upper + 1e-9), axis=1)
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return np.zeros(len(Q), dtype=bool)
+
+
+def _robot_pair_gap(world, na: str, Qa: np.ndarray, nb: str, Qb: np.ndarray, allowed: bool = True) -> np.ndarray:
+    """(S,) the smallest gap [m] between the bounding spheres of robot ``na``'s shapes at
+    ``Qa[k]`` and robot ``nb``'s at ``Qb[k]``, step by step: the pairs the world does not
+    allow (``allowed``), else every pair (a world in which the two robots' pair is allowed, as
+    ``env_world``: the robot models' own allowed pairs never span two robots); -inf (no proof:
+    the full check) if the world's layout is not the one this reads."""
+    try:
+        from ..kernels.collision_bounds import shape_poses
+
+        if allowed and world._dirty:
+            world._rebuild_allow()
+        ents = [world._robots[na], world._robots[nb]]
+        cs, rs = [], []
+        for e, Q in zip(ents, (Qa, Qb), strict=True):
+            loc = np.array([world._shapes[i].sphere[0] for i in e.shapes], dtype=float)
+            rs.append(np.array([world._shapes[i].sphere[1] for i in e.shapes], dtype=float))
+            T = np.stack([shape_poses(np.ascontiguousarray(q, dtype=float), *e.pack0) for q in Q])  # (S, n, 3, 4)
+            cs.append(np.einsum("snij,nj->sni", T[..., :3], loc) + T[..., 3])
+        d = np.linalg.norm(cs[0][:, :, None] - cs[1][:, None], axis=-1) - rs[0][:, None] - rs[1][None]
+        if allowed:
+            d = np.where(world._allow[np.ix_(ents[0].shapes, ents[1].shapes)][None], np.inf, d)
+        return d.min(axis=(1, 2))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return np.full(len(Qa), -np.inf)
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _kn(w) -> str:
+    return (f"f = ({w[0] / 1e3:.2f}, {w[1] / 1e3:.2f}, {w[2] / 1e3:.2f}) kN, "
+            f"t = ({w[3] / 1e3:.2f}, {w[4] / 1e3:.2f}, {w[5] / 1e3:.2f}) kN*m")
+
+
+def format_shared(res: SharedResult, cell=None) -> str:
+    """What ``casp place`` prints for a shared two-robot motion."""
+    from ..dryrun import slot_coordinates
+    from ..models.poses import matrix_to_abc
+
+    lines = [f"motion {res.motion} (two robots, shared through a yoke; split {res.split}): {res.message}"]
+    if len(res.required):
+        ym = res.yoke.get("yoke_mass_kg") or 0.0
+        lines.append(f"  required at the load point (both robots together, cell axes): {_kn(res.required)}"
+                     + (f" (termination values and the yoke's {ym:g} kg included)" if ym else " (termination values included)"))
+    c = res.best or res.closest
+    if c is not None:
+        lp = c.load_point
+        fx, fy = c.fixture_point
+        slot = ""
+        if cell is not None:
+            sl = slot_coordinates(cell, c.fixture_point)
+            slot = f", slot crossing ({sl['index'][0]:g}, {sl['index'][1]:g})" if sl["on_grid"] else f", slot index ({sl['index'][0]:.2f}, {sl['index'][1]:.2f})"
+        lines.append(f"  {'best' if res.best is not None else 'closest (infeasible)'}: load point ({lp[0]:.3f}, {lp[1]:.3f}, {lp[2]:.3f}) m (cell frame); "
+                     f"fixture ({fx:.3f}, {fy:.3f}) m{slot}, yaw {math.degrees(c.fixture_yaw):.1f} deg")
+        lines.append(f"  path: {len(c.margin)} steps ({res.step * 1e3:g} mm apart), safety {res.safety:g}; "
+                     f"two-robot margin min {c.min_margin:.3f} at step {c.min_step}, start {c.margin[0]:.3f}, end {c.margin[-1]:.3f}")
+        for p in c.parts:
+            x, y, z = p.T_base_start[:3, 3]
+            xc, yc, zc = p.T_cell_start[:3, 3]
+            abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in matrix_to_abc(p.T_base_start[:3, :3]))
+            k = int(np.argmin(p.margins))
+            lj = f"A{int(p.limiting[k])}" if p.limiting[k] > 0 else "-"
+            lines.append(f"  {p.robot}: branch {p.branch}; start TCP ({x:.3f}, {y:.3f}, {z:.3f}) m base frame, ({xc:.3f}, {yc:.3f}, {zc:.3f}) m cell frame, A, B, C = {abc} deg")
+            lines.append("    q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in p.Q[0]) + "] deg")
+            lines.append(f"    margin for its share: min {p.margins[k]:.3f} ({lj}) at step {k}, start {p.margins[0]:.3f}, end {p.margins[-1]:.3f}")
+            lines.append(f"    its wrench at its TCP at the start (cell axes): {_kn(p.w_cell[0])}")
+        S = len(c.margin)
+        ks = sorted(set(np.round(np.linspace(0, S - 1, min(S, 6))).astype(int).tolist()) | {c.min_step})
+        lines.append("  margins along the path (step: " + ", ".join(p.robot for p in c.parts) + ", two-robot):")
+        lines.append("    " + "; ".join(f"{k}: {c.parts[0].margins[k]:.3f}, {c.parts[1].margins[k]:.3f}, {c.margin[k]:.3f}" for k in ks))
+        if np.isfinite(c.fraction[0]):
+            lines.append(f"  fixed split: robot_1 carries {c.fraction[0]:.3f} of the load, robot_2 {1 - c.fraction[0]:.3f} "
+                         "(shares of the load moved to the share-weighted centre of the grips)")
+    if res.single is not None:
+        s = res.single
+        lines.append(f"  one robot alone (same motion, no yoke): {'feasible' if s['feasible'] else 'infeasible'}, best margin {s['min_margin'] if s['min_margin'] is not None else 0:.3f} (collisions not checked)")
+    if res.collision is None:
+        lines.append("  collisions not checked (--no-collision)" if res.best is not None or res.closest is not None else "")
+    else:
+        cr = res.collision
+        lines.append(f"  collisions (clearance {cr['margin_m']:g} m, both robots at every step): {cr['rejected']} of {cr['checked']} checked placements rejected")
+        for r in cr["reasons"][:3]:
+            lines.append(f"    rejected fixture ({r['fixture_point'][0]:.3f}, {r['fixture_point'][1]:.3f}) m, {' + '.join(r['branches'])}: {r['reason']}")
+    if res.suggestions:
+        lines.append("  suggestions (the motion file is unchanged; edit it to try one):")
+    for i, sg in enumerate(res.suggestions):
+        m = "no placement" if sg["min_margin"] is None else f"margin {sg['min_margin']:.3f}"
+        ok = "FEASIBLE" if sg["feasible"] else "not feasible"
+        where = f" at fixture ({sg['fixture_point'][0]:.3f}, {sg['fixture_point'][1]:.3f}) m" if sg.get("fixture_point") else ""
+        lines.append(f"    {i + 1}. {sg['change']}: {m}, {ok}{where} (path checked at {1000 * sg['step']:g} mm steps)")
+    st = res.stats
+    lines.append(f"  searched {st.get('load_points', 0)} load points, {st.get('pairs', 0)} branch pairs, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
+    lines.append("  the yoke's body is not in this collision check (casp dryrun checks it, with its grip pins, and plans, times and exports both robots)")
+    return "\n".join(x for x in lines if x)

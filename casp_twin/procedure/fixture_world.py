@@ -1,0 +1,300 @@
+"""The collision world of one placement: the cell, the other robots parked, the fixture and the
+specimen. Shared by the placement's collision filter (:func:`casp_twin.placement.search.place`) and
+the dry run (:mod:`casp_twin.dryrun`), so both test exactly the same scene.
+
+The scene (:func:`fixture_world`):
+
+- the cell's clamping field and every robot at its home configuration
+  (:meth:`casp_twin.engines.collision.CollisionWorld.from_cell`);
+- the fixture: a box of the motion's footprint and height standing on the field, centred on
+  the placement's fixture point and rotated by its yaw about cell z;
+- the specimen: a cylinder of the motion's diameter (``SPECIMEN_DIAMETER`` when the motion
+  gives none) from the fixture top up to its gripped end: the far end of the upper jaw's
+  clamping faces (ASSUMPTION: the specimen's grip section fills the clamping length), less the
+  travel of a load path that pushes the jaw along the axis toward the specimen (that part moves
+  with the jaw), or the start TCP when the tool model has no jaw.
+
+The upper jaw (:class:`JawModel`): the tool model's ``jaw`` link (two wedge jaws, drawn open in
+the URDF, ``urdf/kr1000_titan``). Open, the jaws leave a gap around the tool axis; closed, each
+moves along its closing direction until its face touches the specimen. Two worlds are built:
+
+- ``world`` (jaw closed on the specimen: the placement's start and load path, the dry run's
+  clamp and load phases): the pair jaw link - ``specimen_0`` is allowed, everything else (the
+  grip housing, the sensor, the rest of the arm) keeps the margin to the specimen;
+- ``free`` (approach and retreat): nothing allowed; the specimen is an obstacle like any other.
+
+While the jaw is open around the specimen (insertion, release, departure) the dry run checks
+``world`` plus, per sample, that the open jaw does not touch the specimen and that the
+specimen's axis lies inside the jaw's opening (:func:`jaw_specimen_check`).
+
+The world is fixed at the start: the specimen does not follow the TCP along the load path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InfeasibleError, ModelError
+
+__all__ = ["SPECIMEN_DIAMETER", "FixtureWorld", "JawModel", "fixture_world", "jaw_cylinder_check", "jaw_specimen_check", "path_collision"]
+
+SPECIMEN_DIAMETER = 0.02  # [m] when the motion gives none
+JAW_LINK = "jaw"  # the URDF link of the jaws (urdf/kr1000_titan, tools/make_titan_urdf.py)
+
+
+@dataclass(frozen=True)
+class JawModel:
+    """The upper jaw's geometry in the TCP frame, read from the tool model.
+
+    Attributes:
+        link: URDF link of the jaws (``jaw``).
+        boxes: per jaw ``(T_tcp_box (4, 4), size (3,))``, OPEN [m].
+        close_dirs: per jaw the unit direction (3,) it moves when closing (TCP frame: toward
+            the tool axis).
+        gap: open distance between the two jaw faces across the axis [m].
+        face_half_width: half the faces' width across the closing direction [m].
+        face_half_length: half the clamping faces' length along the tool axis [m].
+        depth: how far the tool reaches beyond the TCP along TCP +z (its mouth) [m].
+    """
+
+    link: str
+    boxes: tuple
+    close_dirs: tuple
+    gap: float
+    face_half_width: float
+    face_half_length: float
+    depth: float
+
+    @classmethod
+    def from_robot(cls, robot) -> JawModel | None:
+        """The jaw of ``robot``'s tool, or None when its model has no ``jaw`` link."""
+        from ..models.urdf import subtree_links
+
+        model = robot.model
+        if JAW_LINK not in model.links or JAW_LINK not in robot.chain.link_frames:
+            return None
+        geos = [g for g in model.links[JAW_LINK].collisions]
+        if len(geos) != 2 or any(g.kind != "box" for g in geos):
+            raise ModelError(f"{model.path}: link {JAW_LINK!r} must have exactly two box collisions (the two jaws), got {[g.kind for g in geos]}")
+        T_tcp_body = np.linalg.inv(robot.T_last_tcp)
+        body, T_body_jaw = robot.chain.link_frames[JAW_LINK]
+        if body != 5:
+            raise ModelError(f"{model.path}: link {JAW_LINK!r} must be on the last body (joint 6)")
+        boxes, dirs, faces, widths, lengths = [], [], [], [], []
+        for g in geos:
+            T = T_tcp_body @ T_body_jaw @ g.origin
+            size = np.asarray(g.params, dtype=float)
+            if not np.allclose(T[:3, :3], np.eye(3), atol=1e-9):
+                raise ModelError(f"{model.path}: the jaw boxes must be axis-aligned with the TCP frame")
+            c = T[:3, 3]
+            lateral = np.array([c[0], c[1], 0.0])
+            n = float(np.linalg.norm(lateral))
+            if n < 1e-9:
+                raise ModelError(f"{model.path}: a jaw box is centred on the tool axis; it cannot close")
+            u = -lateral / n
+            ax = int(np.argmax(np.abs(u)))
+            if abs(abs(u[ax]) - 1) > 1e-9:
+                raise ModelError(f"{model.path}: each jaw must close along the TCP x or y axis")
+            boxes.append((T, size))
+            dirs.append(u)
+            faces.append(n - size[ax] / 2)
+            widths.append(size[1 - ax] / 2)
+            lengths.append(size[2] / 2)
+        if abs(faces[0] - faces[1]) > 1e-9 or float(dirs[0] @ dirs[1]) > -1 + 1e-9:
+            raise ModelError(f"{model.path}: the two jaws must face each other symmetrically about the tool axis")
+        depth = 0.0
+        for lk in subtree_links(model, robot.tool_frame_link or robot.tool_link):
+            b, T_b = robot.chain.link_frames[lk]
+            for g in model.links[lk].collisions:
+                T = T_tcp_body @ T_b @ g.origin
+                depth = max(depth, _extent_z(g.kind, g.params, T))
+        return cls(JAW_LINK, tuple(boxes), tuple(tuple(d) for d in dirs), 2 * faces[0], min(widths), min(lengths), depth)
+
+    def stroke(self, radius: float) -> float:
+        """How far each jaw moves to close on a specimen of ``radius`` [m] (touching)."""
+        s = self.gap / 2 - radius
+        if s < 0:
+            raise InfeasibleError(
+                f"the specimen (diameter {2000 * radius:.1f} mm) does not fit the jaw's {1000 * self.gap:.1f} mm opening"
+            )
+        return s
+
+    def state_boxes(self, radius: float, closed: bool) -> list:
+        """``(T_tcp_box (4, 4), size (3,))`` of both jaws, open or closed on ``radius`` [m]."""
+        s = self.stroke(radius) if closed else 0.0
+        out = []
+        for (T, size), u in zip(self.boxes, self.close_dirs, strict=True):
+            Tc = T.copy()
+            Tc[:3, 3] += s * np.asarray(u)
+            out.append((Tc, size))
+        return out
+
+    def to_json(self) -> dict:
+        return {"link": self.link, "gap_m": self.gap, "face_half_width_m": self.face_half_width,
+                "face_half_length_m": self.face_half_length, "depth_m": self.depth,
+                "boxes_tcp": [{"center": T[:3, 3].tolist(), "size": size.tolist(), "close_dir": list(u)}
+                              for (T, size), u in zip(self.boxes, self.close_dirs, strict=True)]}
+
+
+def _extent_z(kind: str, params, T: np.ndarray) -> float:
+    """Largest z [m] of a shape posed by ``T (4, 4)`` (box or cylinder along its local z)."""
+    R, c = T[:3, :3], T[:3, 3]
+    if kind == "box":
+        return float(c[2] + 0.5 * np.abs(R[2, :]) @ np.asarray(params, dtype=float))
+    if kind == "cylinder":
+        r, L = float(params[0]), float(params[1])
+        cz = abs(R[2, 2])
+        return float(c[2] + cz * L / 2 + r * math.sqrt(max(0.0, 1 - cz * cz)))
+    if kind == "sphere":
+        return float(c[2] + params[0])
+    return float(c[2])
+
+
+@dataclass
+class FixtureWorld:
+    """A built scene: ``world`` (:class:`casp_twin.engines.collision.CollisionWorld`, jaw-specimen
+    allowed), ``free`` (the same scene with nothing allowed, or None when not built),
+    ``fixture`` ``(center (3,), size (3,), yaw)`` [m, rad, cell frame], ``specimen``
+    ``(p_bottom, p_top, radius)`` [m, cell frame], ``allowed`` (the jaw's world name, allowed
+    against ``specimen_0`` in ``world``), ``jaw`` (:class:`JawModel` or None) and ``info``
+    (JSON-ready, for reports)."""
+
+    world: object
+    fixture: tuple
+    specimen: tuple
+    allowed: str
+    info: dict
+    free: object = None
+    jaw: JawModel | None = None
+    grip_end: float = 0.0  # how far the specimen's end lies back up the tool axis from the start TCP [m]
+
+
+def fixture_world(cell, robots: dict, motion, cand, margin: float = 0.02, free: bool = False) -> FixtureWorld:
+    """The collision world of placement ``cand`` (a :class:`casp_twin.placement.search.Candidate`)
+    of ``motion`` in ``cell``; ``robots``: placement name -> Robot (the cell's tools).
+    ``free``: also build the world without the jaw-specimen allowance (approach, retreat)."""
+    from ..engines.collision import CollisionWorld
+
+    robot = robots[cand.robot]
+    jaw = JawModel.from_robot(robot)
+    f = cell.field
+    fx, fy = cand.fixture_point
+    lx, ly = motion.fixture.footprint
+    h = motion.fixture.height
+    fixture = ((float(fx), float(fy), f.surface_z + h / 2), (float(lx), float(ly), float(h)), float(cand.fixture_yaw))
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
+    T_start = np.asarray(cand.T_cell_start, dtype=float)
+    z_tool = T_start[:3, 2]
+    # the gripped end: the far end of the clamping faces (back along the tool axis from the
+    # TCP), less what a load path pushes the jaw toward the specimen along its axis: the part
+    # held in the jaw moves with it, the world keeps what stays put over the whole load path
+    R_cb = np.asarray(cell.T_cell_base(cand.robot), dtype=float)[:3, :3]
+    push = 0.0
+    for lp in motion.load_paths:
+        if not lp.rotary:
+            push += float(lp.length * (R_cb @ (lp.R_load @ np.asarray(lp.direction, dtype=float))) @ z_tool)
+    grip = max(0.0, (jaw.face_half_length if jaw is not None else 0.0) - max(0.0, push))
+    p_top = [float(v) for v in T_start[:3, 3] - grip * z_tool]
+    p_bot = [float(fx), float(fy), f.surface_z + h]
+    specimen = (p_bot, p_top, diam / 2)
+    link = jaw.link if jaw is not None else robot.tool_link
+    allowed = f"{cand.robot}/{link}"
+    kw = {"fixtures": [fixture], "specimens": [(np.array(p_bot), np.array(p_top), diam / 2)], "margin": margin}
+    world = CollisionWorld.from_cell(cell, robots, allowed=[(allowed, "specimen_0")], **kw)
+    free_world = CollisionWorld.from_cell(cell, robots, **kw) if free else None
+    info = {
+        "margin_m": margin,
+        "fixture": {"center": list(fixture[0]), "size": list(fixture[1]), "yaw_deg": math.degrees(fixture[2])},
+        "specimen": {"p0": p_bot, "p1": p_top, "diameter_m": diam},
+        "allowed": [f"{allowed} - specimen_0"],
+        "jaw": jaw.to_json() if jaw is not None else None,
+    }
+    info["specimen"]["end_behind_tcp_m"] = grip
+    return FixtureWorld(world, fixture, specimen, allowed, info, free_world, jaw, grip)
+
+
+def jaw_specimen_check(fw: FixtureWorld, name: str, robot, Q, T_cell_base, n_distance: int | None = None) -> dict:
+    """The open jaw against the specimen along configurations ``Q (K, 6)``: the smallest
+    FCL distance of the jaw link to ``specimen_0`` [m] (-1: overlap) and the largest offset
+    of the specimen's axis from the middle of the jaw's opening, measured in the jaw's closing
+    direction and across it, along the faces inside the specimen's length [m], against what
+    the opening allows (``gap / 2 - r`` and ``face_half_width - r``). The offsets are computed
+    at every sample; the FCL distance at ``n_distance`` samples spread over ``Q`` (None: all).
+
+    Returns ``{"min_distance_m", "at", "offset_m", "offset_allowed_m", "inside", "touch"}``;
+    ``inside`` is True when the axis stays inside the opening at every sample and ``touch``
+    when the jaw touches or overlaps the specimen at some sample."""
+    return jaw_cylinder_check(fw.world, fw.jaw, name, robot, Q, T_cell_base, fw.specimen, "specimen_0", n_distance)
+
+
+def jaw_cylinder_check(world, jaw: JawModel | None, name: str, robot, Q, T_cell_base, cylinder, body: str,
+                       n_distance: int | None = None) -> dict:
+    """:func:`jaw_specimen_check` for any cylinder the open jaw of robot ``name`` goes around:
+    ``cylinder`` ``(p0 (3,), p1 (3,), radius)`` [m, cell frame] where it stands while ``Q``
+    runs (a specimen's end, a grip pin of a yoke), ``body`` its name in ``world``."""
+    Q = np.asarray(Q, dtype=float)
+    p0, p1, r = (np.asarray(cylinder[0], dtype=float), np.asarray(cylinder[1], dtype=float), float(cylinder[2]))
+    out = {"min_distance_m": None, "at": -1, "offset_m": 0.0, "offset_allowed_m": None, "inside": True, "touch": False}
+    if jaw is None or Q.size == 0:
+        return out
+    best, at = math.inf, -1
+    idx = range(len(Q)) if n_distance is None else np.unique(np.round(np.linspace(0, len(Q) - 1, min(n_distance, len(Q)))).astype(int))
+    for k in idx:
+        d = world.link_distances(name, body, Q[k]).get(f"{name}/{jaw.link}", math.inf)
+        if d < best:
+            best, at = d, int(k)
+    T = np.asarray(T_cell_base, dtype=float) @ robot.fk(Q, check=False)  # (K, 4, 4) cell <- TCP
+    R, o = T[:, :3, :3], T[:, :3, 3]
+    Rt = np.transpose(R, (0, 2, 1))
+    # the specimen axis inside the faces' length: its lateral offset in the TCP frame at five
+    # points along the faces and at the specimen's end (both lines are straight, so the
+    # offset is largest at the ends of the overlap, which these points include)
+    a = p1 - p0
+    L = float(np.linalg.norm(a))
+    a = a / L
+    u = np.asarray(jaw.close_dirs[0])
+    w = np.cross([0.0, 0.0, 1.0], u)
+    h = jaw.face_half_length
+    pts = []
+    for zf in np.linspace(-h, h, 5):
+        pf = o + zf * R[:, :, 2]  # a point of the faces on the tool axis, cell frame
+        t = (pf - p0) @ a
+        pa = p0 + np.clip(t, 0.0, L)[:, None] * a
+        pts.append((np.einsum("kij,kj->ki", Rt, pa - o), (t >= 0) & (t <= L)))
+    for pe in (p0, p1):
+        loc = np.einsum("kij,kj->ki", Rt, pe[None, :] - o)
+        pts.append((loc, np.abs(loc[:, 2]) <= h))
+    worst_c, worst_w = 0.0, 0.0
+    for loc, ok in pts:
+        if ok.any():
+            worst_c = max(worst_c, float(np.abs(loc[ok] @ u).max()))
+            worst_w = max(worst_w, float(np.abs(loc[ok] @ w).max()))
+    allow_c, allow_w = jaw.gap / 2 - r, jaw.face_half_width - r
+    out.update({
+        "min_distance_m": best if math.isfinite(best) else None, "at": at,
+        "offset_m": [worst_c, worst_w], "offset_allowed_m": [allow_c, allow_w],
+        "inside": bool(worst_c <= allow_c + 1e-9 and worst_w <= allow_w + 1e-9),
+        "touch": bool(math.isfinite(best) and best <= 0.0),
+    })
+    return out
+
+
+def path_collision(fw: FixtureWorld, name: str, Q) -> dict | None:
+    """None when every configuration of ``Q`` (K, 6) keeps the world's margin; otherwise the
+    first violating one: ``{"step": k, "pairs": [(a, b), ...], "closest": (a, b),
+    "distance_m": d}`` (d = -1 when overlapping). Fast yes/no per step
+    (:meth:`CollisionWorld.valid_many`), the full report only for the violating step."""
+    w = fw.world
+    Q = np.asarray(Q, dtype=float).reshape(-1, 6)
+    ok = w.valid_many(name, Q)  # one batched pass (CollisionWorld.valid_many)
+    for k in np.flatnonzero(~ok):
+        q = Q[k]
+        rep = w.check(name, q)
+        if rep.ok:  # both paths agree in the tests; trust the full report if they ever differ
+            continue
+        return {"step": int(k), "pairs": [tuple(p) for p in rep.pairs], "closest": tuple(rep.closest) if rep.closest else None,
+                "distance_m": float(rep.min_distance)}
+    return None
