@@ -2,6 +2,9 @@
 
 Exit codes: 0 success, 1 a valid question whose answer is "not possible", 2 bad input
 (one line on stderr naming the argument, the value and the rule).
+
+Size: every ``casp`` subcommand's arguments, checks and printing in one place, the one
+entry point ``main(argv)``; each command's work is in the library, this is only its face.
 """
 
 from __future__ import annotations
@@ -725,12 +728,7 @@ def cmd_dryrun(args) -> int:
     )
     check_options(opt)
     check_output_dir(args.out, "--out")
-    if two:
-        from .procedure.two_robot import run_two_robot_dryrun
-
-        res = run_two_robot_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
-    else:
-        res = run_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
+    res = run_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
     if args.json:
         print(_result_json(res))
     if res.ok:
@@ -767,7 +765,7 @@ def _sim_args(s) -> None:
 def cmd_simulate(args) -> int:
     """The simulation alone on an existing dry-run directory."""
     from .outputs.files import RunDir
-    from .sim import simulate_run_dir
+    from .simulate import simulate_run_dir
 
     with RunDir(args.run, (), command="casp dryrun", option="--run").locked():  # no dry run writes there meanwhile
         res = simulate_run_dir(args.run, cell=args.cell, motion=args.motion, options=_sim_options(args),

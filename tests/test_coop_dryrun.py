@@ -28,6 +28,7 @@ MARGIN = 0.02
 def run(shared_placement):
     from casp_twin.dryrun import DryRunOptions
     from casp_twin.placement.search import _cached_robot
+    from casp_twin.placement.shared import to_placement
     from casp_twin.procedure import two_robot as cd
 
     cell = load_cell(CELL)
@@ -36,9 +37,9 @@ def run(shared_placement):
     # the real motion, the load run faster so its phase is 2 s of samples
     fast = dataclasses.replace(m, load_paths=[dataclasses.replace(m.load_paths[0], velocity=0.05)])
     res = shared_placement
-    plan = cd.shared_to_placement(res.best, cell, fast, res)
+    plan = to_placement(res.best, cell, fast, res)
     robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    att = cd._attempt(cell, fast, robots, plan, DryRunOptions(simulate=False, margin=MARGIN), None)
+    att = cd.attempt(cell, fast, robots, plan, DryRunOptions(simulate=False, margin=MARGIN), None)
     assert isinstance(att, dict), att
     return {"cell": cell, "motion": fast, "plan": plan, "robots": robots, **att}
 
@@ -195,7 +196,7 @@ def test_limits_and_report_numbers(run):
         assert all(v >= MARGIN for row in nums["clearance"][n] for v in row["per_object_m"].values())
 
 
-def test_shared_to_placement_bodies(run):
+def test_to_placement_bodies(run):
     """The yoke and the grip pins of contract 1: each pin along its robot's tool axis through
     the TCP, inside the jaw's opening; the yoke between the pins' feet, moving with robot_1."""
     plan, cell = run["plan"], run["cell"]
@@ -234,7 +235,7 @@ def test_report_covers_both_robots(run, tmp_path):
     its time, the procedure of both robots, the closest-approach tables of both, the bodies
     with their sources."""
     from casp_twin.dryrun import DryRunOptions, DryRunResult
-    from casp_twin.procedure.two_robot import _write_report
+    from casp_twin.outputs.report import write_two_robot_report as _write_report
 
     res = DryRunResult(True, "", tmp_path, numbers={"motion": run["motion"].name, "cell": run["cell"].name, "mode": "shared",
                                                     **run["numbers"]})
@@ -297,14 +298,15 @@ def test_concurrent_approach_is_opt_in_and_checked(shared_placement):
     from casp_twin.models.cell import load_cell
     from casp_twin.models.motion import load_motion
     from casp_twin.placement.search import _cached_robot
+    from casp_twin.placement.shared import to_placement
     from casp_twin.procedure import two_robot as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)
     fast = dataclasses.replace(m, load_paths=[dataclasses.replace(m.load_paths[0], velocity=0.05)])
-    plan = cd.shared_to_placement(shared_placement.best, cell, fast, shared_placement)
+    plan = to_placement(shared_placement.best, cell, fast, shared_placement)
     robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    att = cd._attempt(cell, fast, robots, plan, DryRunOptions(simulate=False, margin=MARGIN, concurrent_approach=True), None)
+    att = cd.attempt(cell, fast, robots, plan, DryRunOptions(simulate=False, margin=MARGIN, concurrent_approach=True), None)
     assert isinstance(att, dict), att
     conc = att["numbers"]["concurrency"]
     b = att["trajs"]["robot_2"]

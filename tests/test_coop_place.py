@@ -169,7 +169,7 @@ def test_no_collision_under_pybullet(cell, res):
     against the field, the fixture and the specimen, at every step (the specimen and the
     fixture as the placement's world has them)."""
     from casp_twin.engines.twin import FIELD, Twin
-    from casp_twin.procedure.fixture_world import SPECIMEN_DIAMETER
+    from casp_twin.placement.world import SPECIMEN_DIAMETER
 
     b = res.best
     m = load_motion(SHARED)

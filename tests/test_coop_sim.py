@@ -35,7 +35,7 @@ def _T(R, p):
 
 
 def shared_plan(cell, motion, res):
-    """The TwoRobotPlacement of a shared placement result (what coopdry's shared_to_placement
+    """The TwoRobotPlacement of a shared placement result (what coopdry's to_placement
     will provide; this builder is the tests' own, geometry ASSUMPTIONS as in coop.md contract 1)."""
     from casp_twin.engines.timing import LoadComponent, components_from_motion
     from casp_twin.models.setup import ArmLoad, Body, Grip, TwoRobotPlacement

@@ -520,7 +520,7 @@ def test_open_jaw_opening_and_the_old_straight_approach():
     from casp_twin.models.motion import load_motion
     from casp_twin.models.robot import robot_for_placement
     from casp_twin.placement.search import place
-    from casp_twin.procedure.fixture_world import fixture_world, jaw_specimen_check
+    from casp_twin.placement.world import fixture_world, jaw_specimen_check
 
     cell, motion = load_cell(CELL), load_motion(TENSILE)
     c = place(cell, motion, snap=True, top_k=1).best

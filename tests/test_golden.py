@@ -23,6 +23,24 @@ DRYRUN = [n for n, (kind, _, _) in golden.EXAMPLES.items() if kind == "dryrun"]
 
 
 @pytest.mark.parametrize("name", PLACE)
+def test_place_json_unchanged(name, capsys):
+    """``casp place --json`` of every example, in this process (the default kernel backend, as
+    a user runs it); the text form is in the slow run below."""
+    from casp_twin.cli import main
+    from casp_twin.kernels import _jit
+
+    _, motion, extra = golden.EXAMPLES[name]
+    with _jit.backend("auto"):
+        rc = main(["place", "--cell", str(ROOT / golden.CELL), "--motion", str(ROOT / f"scenes/motions/{motion}.yaml"), *extra, "--json"])
+    got = {"exit": rc, "json": golden.norm_json(golden.json.loads(capsys.readouterr().out))}
+    gold = golden.norm_json(golden.read_golden(name))
+    diffs = []
+    golden.compare({k: gold[k] for k in ("exit", "json")}, golden.json.loads(golden.json.dumps(got)), name, 1e-9, diffs)
+    assert not diffs, "\n".join(diffs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", PLACE)
 def test_place_output_unchanged(name, tmp_path):
     diffs = golden.check(name, golden.run_example(name, tmp_path))
     assert not diffs, "\n".join(diffs)

@@ -495,7 +495,8 @@ def test_motion_name_cannot_inject_in_chromium(evil_page, tmp_path):
 
 def test_report_escapes_user_text(tmp_path):
     """Before: report.md carried a motion's name as raw Markdown/HTML."""
-    from casp_twin.dryrun import DryRunOptions, DryRunResult, _write_report
+    from casp_twin.dryrun import DryRunOptions, DryRunResult
+    from casp_twin.outputs.report import write_report as _write_report
 
     res = DryRunResult(False, "no feasible placement: [click](http://evil) | <img src=x onerror=alert(1)> | margin 0.555 < 1, <= 1 deg", tmp_path)
     res.numbers.update({"motion": EVIL, "cell": "c|d"})

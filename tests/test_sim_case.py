@@ -158,7 +158,8 @@ def test_verdict_says_when_the_simulation_had_no_specimen_law(tmp_path):
     """A motion without a specimen law (e.g. the bending beam: no diameter) is simulated for the
     robot's dynamics, tracking and contacts only; the verdict must not quote a simulated force or
     the (meaningless, huge) torque margin of a robot carrying nothing."""
-    from casp_twin.dryrun import DryRunOptions, DryRunResult, _verdict
+    from casp_twin.dryrun import DryRunOptions, DryRunResult
+    from casp_twin.outputs.report import _verdict
 
     res = DryRunResult(True, "", tmp_path)
     res.numbers["placement"] = {"robot": "robot_1", "min_margin": 2.906}

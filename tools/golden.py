@@ -106,7 +106,7 @@ def norm_json(v, parent: str = ""):
         return {k: norm_json(x, str(k)) for k, x in v.items()
                 if not _volatile(str(k)) and not (parent == "stats" and str(k).endswith("_s"))}
     if isinstance(v, list):
-        if _is_num_list(v) and len(v) > MAX_ROWS:
+        if _is_num_list(v) and len(v) > MAX_ROWS and parent != "sample":  # "sample": sampled already
             return {"__rows__": len(v), "sample": _rows(v)}
         return [norm_json(x, parent) for x in v]
     if isinstance(v, str):

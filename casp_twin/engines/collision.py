@@ -53,6 +53,10 @@ seeded configurations, near contact included, and with PyBullet's closest points
   filters);
 - :meth:`CollisionWorld.check` / :meth:`~CollisionWorld.min_distance`: the pairs closer than
   the margin, the smallest distance and its pair (reports, clearances).
+
+Size: the one FCL adapter (no other module imports ``fcl``): building the world from the
+cell, robots and set-up bodies, the compiled-bounds fast path and every query the stages ask;
+splitting it would spread the engine over several modules.
 """
 
 from __future__ import annotations

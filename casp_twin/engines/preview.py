@@ -18,6 +18,9 @@ Two ways out:
 
 Animation time: approach and retreat in real time; the load path (20 minutes at 5 mm/min) is
 compressed to ``load_preview_s`` seconds of preview (the report says so).
+
+Size: the one Meshcat adapter (no other module imports ``meshcat``): scene building,
+animation recording, the self-contained page and its overlay script.
 """
 
 from __future__ import annotations
@@ -855,3 +858,13 @@ def overlay_html(labels: list, timeline: list, force_n: float = 0.0, force_timel
     js = json.dumps(data).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
     return (f"<style>{_OVERLAY_CSS}</style>\n<div id=\"casp-labels\"></div><div id=\"casp-overlay\"></div>\n"
             f"<script type=\"application/json\" id=\"casp-overlay-data\">{js}</script>\n<script>{_OVERLAY_JS}</script>\n")
+
+
+def write_preview(path, cell, robots: dict, scene: dict, traj, name: str, load_preview_s: float) -> Path:
+    """``preview.html``: the animated Meshcat scene of ``traj`` (a DryRunTrajectory) with its
+    overlay; ``scene["force_timeline"]`` (``t`` [s, trajectory clock], ``n`` [N]), when the
+    simulation set it, makes the overlay show the simulated force instead of the nominal one."""
+    vis = recording_visualizer()
+    tp = preview_timeline(traj, load_preview_s)
+    dryrun_scene(vis, cell, robots, scene, t=tp, q=traj.q, phase=traj.phase, t_real=traj.t)
+    return write_static_html(path, vis, title=f"casp-twin dry run: {name}")

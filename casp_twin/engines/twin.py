@@ -34,6 +34,9 @@ PyBullet facts this module relies on, each checked by ``tests/test_twin_referenc
   lists of floats: numpy arrays crash the process.
 - A link without ``<inertial>`` gets 1 kg (the kernels: 0 kg), so such links get a 1e-6 kg
   stand-in mass in a temporary copy of the URDF.
+
+Size: the one PyBullet adapter (no other module imports ``pybullet``): loading the cell and
+its bodies, the reference queries of the tests and the physics stepping of the simulation.
 """
 
 from __future__ import annotations

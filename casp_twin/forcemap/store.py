@@ -23,6 +23,10 @@ the same build computes just the missing ones.
   :meth:`ForceMap.range` is the range query of section 4.4 (a z interval at one orientation);
   :func:`slice_from_map` turns a stored (z, orientation) plane into a
   :class:`casp_twin.forcemap.slices.Slice` for the heatmaps.
+
+Size: the one SQLite adapter of the map: schema and its versions, the resumable build with
+its workers and interrupt handling, and every query; build and queries share the schema and
+the connection rules (WAL, read-only opening, recovery).
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ kernels took 12.5 s of CPU with ``prange`` drivers against 7.4 s without, on thi
 thread- nor fork-safe, and the forked workers of map builds and slices need the one-thread
 variant anyway. Only :mod:`casp_twin.kernels._jit` and the dispatching public functions import this
 module (it imports numba).
+
+Size: hand-inlined numba kernels; a shared inlined helper costs compile time on every
+fresh install, so the repeated blocks are kept in place (measured: docs/force-map.md).
 """
 
 from __future__ import annotations

@@ -36,6 +36,9 @@ than the margin", from :func:`_state` "overlapping".
 
 numba compiles the kernels when it is installed (a dependency); without it the same
 functions run as plain Python (correct, slow).
+
+Size: hand-inlined numba bounding-volume tests (sphere, capsule, box pairs); shared
+helpers cost compile time, so the repeated blocks are kept in place.
 """
 
 from __future__ import annotations

@@ -11,6 +11,9 @@ surface, x along the field length, y along its width, z up. Each robot's *base f
 is placed in the cell frame by :attr:`RobotPlacement.base`.
 
 Only numpy and PyYAML are used here; no physics engine is imported.
+
+Size: the cell file's strict parser (every field checked, one-line errors naming it) and
+the cell model with its frames, field, slots and robots.
 """
 
 from __future__ import annotations
@@ -863,3 +866,16 @@ def _model_facts(model: str) -> tuple[tuple[float, ...], tuple[float, ...], tupl
 
     r = load_robot(model)
     return (tuple(float(v) for v in r.lower), tuple(float(v) for v in r.upper), tuple(r.model.links), tuple(r.joint_names))
+
+
+def slot_coordinates(cell, xy) -> dict:
+    """Where a cell point ``xy`` [m] lies on the field's slot grid: ``index`` (k_x, k_y) with
+    slot crossing k at ``slot_offset + k * slot_pitch`` (k = 0, 1, ...; fractional off the
+    grid), ``on_grid`` (within 1 mm of a crossing) and the nearest crossing [m]."""
+    f = cell.field
+    k = [(float(xy[i]) - f.slot_offset[i]) / f.slot_pitch[i] for i in range(2)]
+    kn = [int(round(v)) for v in k]
+    near = [f.slot_offset[i] + kn[i] * f.slot_pitch[i] for i in range(2)]
+    on = all(abs(float(xy[i]) - near[i]) <= 1e-3 for i in range(2))
+    return {"index": [round(v, 4) for v in k], "nearest": kn, "nearest_xy_m": near, "on_grid": bool(on),
+            "pitch_m": list(f.slot_pitch), "offset_m": list(f.slot_offset)}

@@ -106,7 +106,7 @@ class IndependentCandidate:
         return int(np.argmin(self.margin))
 
     def to_json(self, cell=None, with_path: bool = True) -> dict:
-        from ..dryrun import slot_coordinates
+        from ..models.cell import slot_coordinates
 
         out: dict[str, Any] = {
             "feasible": bool(self.feasible),
@@ -205,7 +205,7 @@ class _Arm:
 
 class _Problem:
     def __init__(self, cell, motion, rctx, step, astep):
-        from ..procedure.fixture_world import JawModel
+        from .world import JawModel
 
         spec = motion.two_robot
         self.cell, self.motion, self.spec, self.rctx = cell, motion, spec, rctx
@@ -649,7 +649,7 @@ def _suggest(cell, motion, names, step, safety, margin, collision, angle_step_de
 
 def format_independent(res: IndependentResult, cell=None) -> str:
     """What ``casp place`` prints for a two-robot motion of mode independent."""
-    from ..dryrun import slot_coordinates
+    from ..models.cell import slot_coordinates
 
     comp = res.spec.get("component", {})
     lines = [f"motion {res.motion} (two robots, independent load paths on one clamped component): {res.message}"]

@@ -216,7 +216,7 @@ class _Axis:
 
 class _Problem:
     def __init__(self, cell, motion, rctx, step, astep):
-        from ..procedure.fixture_world import JawModel
+        from .world import JawModel
 
         spec = motion.two_robot
         self.cell, self.motion, self.rctx, self.spec = cell, motion, rctx, spec
@@ -622,7 +622,7 @@ def to_placement(cand: OpposedCandidate, cell, motion):
     iL = 0 if spec.loader == "robot_1" else 1
     jaws = []
     for n in names:
-        from ..procedure.fixture_world import JawModel
+        from .world import JawModel
 
         j = JawModel.from_robot(_cached_robot(cell.robot(n)))
         jaws.append(j.link if j is not None else _cached_robot(cell.robot(n)).tool_link)

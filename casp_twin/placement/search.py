@@ -951,7 +951,7 @@ def place(
         fallbacks: search the paper's fallbacks when nothing is feasible.
         collision: drop placements whose start configuration or any load-path step comes
             closer than ``margin`` [m] to the cell, the parked robots, the fixture or the
-            specimen (:func:`casp_twin.procedure.fixture_world.fixture_world`, the dry run's scene), walking
+            specimen (:func:`casp_twin.placement.world.fixture_world`, the dry run's scene), walking
             the ranked force-feasible placements until ``top_k`` collision-free ones are found;
             the rejected ones are in ``result.collision``. Suggestions get a ``collision`` note.
     """
@@ -1045,7 +1045,7 @@ def _collision_reason(hit: dict, margin: float) -> str:
 def _collision_hit(cell, motion, robots: dict, cand: Candidate, margin: float) -> dict | None:
     """The first step of ``cand`` (start, then every load-path step) closer than ``margin``
     in its fixture world, or None."""
-    from ..procedure.fixture_world import fixture_world, path_collision
+    from .world import fixture_world, path_collision
 
     fw = fixture_world(cell, robots, motion, cand, margin=margin)
     Q = [s.q for s in cand.path] if cand.path else [cand.q_start]

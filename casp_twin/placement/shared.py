@@ -52,7 +52,9 @@ from ..errors import InputError
 from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
 from ..models.poses import pose_dict
+from ..models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
 from ..models.two_robot import G
+from ..outputs.files import md_escape
 from .split import RobotStatics, SplitBases, adjoint_to, fraction_split, optimal_split
 from .split import _block_rot as _blockrot
 
@@ -149,7 +151,7 @@ class SharedCandidate:
         return int(np.argmin(self.margin))
 
     def to_json(self, cell=None, with_path: bool = True) -> dict:
-        from ..dryrun import slot_coordinates
+        from ..models.cell import slot_coordinates
 
         out: dict[str, Any] = {
             "feasible": bool(self.feasible),
@@ -645,7 +647,7 @@ def shared_world(cell, robots: dict, motion, fixture_point, fixture_yaw: float, 
     (:meth:`casp_twin.engines.collision.CollisionWorld.from_cell`; the robots' pair for the batched
     check of :func:`path_collision_shared`)."""
     from ..engines.collision import CollisionWorld
-    from ..procedure.fixture_world import SPECIMEN_DIAMETER
+    from .world import SPECIMEN_DIAMETER
 
     f = cell.field
     lx, ly = motion.fixture.footprint
@@ -811,7 +813,7 @@ def _kn(w) -> str:
 
 def format_shared(res: SharedResult, cell=None) -> str:
     """What ``casp place`` prints for a shared two-robot motion."""
-    from ..dryrun import slot_coordinates
+    from ..models.cell import slot_coordinates
     from ..models.poses import matrix_to_abc
 
     lines = [f"motion {res.motion} (two robots, shared through a yoke; split {res.split}): {res.message}"]
@@ -869,3 +871,119 @@ def format_shared(res: SharedResult, cell=None) -> str:
     lines.append(f"  searched {st.get('load_points', 0)} load points, {st.get('pairs', 0)} branch pairs, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
     lines.append("  the yoke's body is not in this collision check (casp dryrun checks it, with its grip pins, and plans, times and exports both robots)")
     return "\n".join(x for x in lines if x)
+
+
+#: ASSUMPTION: the yoke's top lies this far beyond the jaw's mouth along the tool axis, so the
+#: open jaw is inserted onto the grip pin with the mouth clear of the yoke
+PIN_CLEAR = 0.03
+
+
+#: ESTIMATE: the yoke's section (HEB 120: 120 mm x 120 mm, EN 10365; tensile_60kN_shared.yaml)
+YOKE_SECTION = (0.12, 0.12)
+
+
+#: ESTIMATE: the yoke reaches this far beyond each grip pin [m]
+YOKE_OVERHANG = 0.06
+
+
+#: the jaw opens 40 mm (urdf/kr1000_titan): a grip pin is at most this thick [m]
+PIN_MAX_DIAMETER = 0.04
+
+
+def _frame_z(z, x_hint) -> np.ndarray:
+    """(3, 3) rotation with z along ``z`` and x along ``x_hint`` made orthogonal to it."""
+    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
+    x = np.asarray(x_hint, dtype=float) - (np.asarray(x_hint, dtype=float) @ z) * z
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, [0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _cyl_body(name, p0, p1, r, role, moves_with, gripped_by, note) -> Body:
+    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+    T = np.eye(4)
+    T[:3, :3] = _frame_z(p1 - p0, [1.0, 0.0, 0.0])
+    T[:3, 3] = (p0 + p1) / 2
+    return Body(name, "cylinder", (float(r), float(np.linalg.norm(p1 - p0))), T, role, moves_with, tuple(gripped_by), note)
+
+
+def to_placement(cand, cell, motion, result=None) -> TwoRobotPlacement:
+    """A shared placement (:class:`casp_twin.placement.shared.SharedCandidate`) as the common
+    :class:`TwoRobotPlacement`. ASSUMPTION (coop.md contract 1): at each grip point the yoke
+    carries a grip pin along that robot's tool axis, the specimen's diameter (at most 40 mm),
+    from ``PIN_CLEAR`` beyond the jaw's mouth up to the far end of its clamping faces; the yoke
+    (an ESTIMATE HEB 120 box) runs between the pins' feet; yoke and pins move with robot_1's TCP
+    during the load; the specimen stands from the fixture top to the load point (the yoke's
+    centre clamp holds its end there, at the grip height the statics assume)."""
+    from ..engines.timing import LoadComponent, components_from_motion
+    from ..placement.search import _cached_robot
+    from ..placement.world import SPECIMEN_DIAMETER, JawModel
+
+    names = [p.robot for p in cand.parts]
+    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
+    r_pin = min(diam, PIN_MAX_DIAMETER) / 2
+    bodies, grips, feet = [], [], []
+    for part in cand.parts:
+        jaw = JawModel.from_robot(robots[part.robot])
+        h = jaw.face_half_length if jaw is not None else 0.05
+        depth = jaw.depth if jaw is not None else 0.0
+        T = np.asarray(part.T_cell_start, dtype=float)
+        z, o = T[:3, 2], T[:3, 3]
+        p1 = o - h * z  # toward the robot: the end the jaw's mouth reaches first
+        p0 = o + (depth + PIN_CLEAR) * z  # the pin's foot on the yoke
+        nm = f"grip_{part.robot}"
+        bodies.append(_cyl_body(nm, p0, p1, r_pin, "grip", names[0], (part.robot,),
+                                f"ASSUMPTION: grip pin {2000 * r_pin:.0f} mm (the specimen's diameter, at most 40 mm), "
+                                f"from {1000 * (depth + PIN_CLEAR):.0f} mm beyond the TCP (the jaw's mouth + {1000 * PIN_CLEAR:.0f} mm) "
+                                f"to the far end of the {2000 * h:.0f} mm clamping faces"))
+        grips.append(Grip(part.robot, tuple(map(float, p0)), tuple(map(float, p1)), r_pin, nm))
+        feet.append((p0, z))
+    (f1, z1), (f2, _z2) = feet
+    span = float(np.linalg.norm(f2 - f1))
+    sy, sz = YOKE_SECTION
+    Ty = np.eye(4)
+    Ty[:3, :3] = _frame_z(-z1, f2 - f1)  # box z toward the robots, x along the yoke
+    Ty[:3, 3] = (f1 + f2) / 2 + z1 * (sz / 2)
+    bodies.append(Body("yoke_0", "box", (span + 2 * YOKE_OVERHANG, sy, sz), Ty, "yoke", names[0], (),
+                       f"ESTIMATE: HEB 120 section {1000 * sy:.0f} x {1000 * sz:.0f} mm, {span:.3f} m between the grip pins "
+                       f"+ {1000 * YOKE_OVERHANG:.0f} mm each side"))
+    f = cell.field
+    lx, ly = motion.fixture.footprint
+    hf = motion.fixture.height
+    fx, fy = (float(v) for v in cand.fixture_point)
+    Tf = np.eye(4)
+    c, s = math.cos(cand.fixture_yaw), math.sin(cand.fixture_yaw)
+    Tf[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    Tf[:3, 3] = (fx, fy, f.surface_z + hf / 2)
+    bodies.insert(0, Body("fixture_0", "box", (float(lx), float(ly), float(hf)), Tf, "fixture", None, (),
+                          f"the motion's fixture ({md_escape(motion.fixture.name)}): footprint and height from the motion file"))
+    lp = np.asarray(cand.load_point, dtype=float)
+    bodies.insert(1, _cyl_body("specimen_0", (fx, fy, f.surface_z + hf), lp, diam / 2, "specimen", None, (),
+                               "from the fixture top to the load point (the yoke's centre clamp); it stays put (not deformed) in the dry run"))
+    comps1 = components_from_motion(motion)  # robot_1's base frame (docs/two-robot.md)
+    R1 = np.asarray(cell.T_cell_base(names[0]), dtype=float)[:3, :3]
+    loads = []
+    for nm in names:
+        Tcb = np.asarray(cell.T_cell_base(nm), dtype=float)
+        Rb = Tcb[:3, :3].T @ R1
+        comps = tuple(LoadComponent(tuple(Rb @ np.asarray(cc.axis)), cc.rate, cc.amount, cc.angular) for cc in comps1)
+        piv = np.linalg.inv(Tcb) @ np.r_[lp, 1.0]
+        loads.append(ArmLoad(nm, comps, tuple(float(v) for v in piv[:3])))
+    S = len(cand.margin)
+    tau = np.linspace(0.0, float(motion.duration), S)
+    axis = None
+    lp0 = motion.load_paths[0]
+    if not lp0.rotary:
+        a = R1 @ (lp0.R_load @ np.asarray(lp0.direction, dtype=float))
+        axis = tuple(float(v) for v in a / np.linalg.norm(a))
+    info = {"load_point_cell": lp.tolist(), "fixture_point": [fx, fy], "fixture_yaw_deg": math.degrees(cand.fixture_yaw),
+            "yoke_span_m": span, "split": None if result is None else result.split,
+            "yoke": None if result is None else result.yoke,
+            "single_robot": None if result is None else result.single,
+            "required_wrench_cell": None if result is None or not len(result.required) else [float(v) for v in result.required],
+            "message": "" if result is None else result.message}
+    fixture = ((fx, fy, f.surface_z + hf / 2), (float(lx), float(ly), float(hf)), float(cand.fixture_yaw))
+    return TwoRobotPlacement("shared", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), tuple(bodies),
+                             tuple(grips), fixture, bool(cand.feasible), info, axis)

@@ -5,11 +5,11 @@ The same procedure, safety checks and outputs as the one-robot dry run
 
 1. placement: the mode's search (``shared``: :func:`casp_twin.placement.shared.place_shared`;
    ``opposed`` / ``independent``: their modules), converted to a
-   :class:`casp_twin.models.setup.TwoRobotPlacement` (:func:`shared_to_placement` for shared);
+   :class:`casp_twin.models.setup.TwoRobotPlacement` (:func:`to_placement` for shared);
 2. the collision world: the cell, both robots and every :class:`~casp_twin.models.setup.Body`
    of the set-up (fixture, specimen, yoke, grip pins); a robot's jaw may touch the cylinder it
    grips only from the start of its insertion to the end of its departure (open there: the
-   open-jaw check of the one-robot dry run, :func:`casp_twin.procedure.fixture_world.jaw_cylinder_check`);
+   open-jaw check of the one-robot dry run, :func:`casp_twin.placement.world.jaw_cylinder_check`);
    bodies that move with a TCP during the load are re-posed along it;
 3. the procedure: robot_1 approaches (planned with robot_2 at home), inserts along its tool axis
    onto its grip, clamps; robot_2 approaches (planned against robot_1 clamped; started earlier,
@@ -35,34 +35,17 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
-from ..dryrun import (
-    DryRunOptions,
-    DryRunResult,
-    _say,
-    check_options,
-    insertion_line,
-    open_jaw_lines,
-)
 from ..errors import InfeasibleError, InputError, PlanningError
 from ..models.poses import pose_dict
-from ..models.setup import ArmLoad, Body, Grip, SyncPoint, TwoRobotPlacement
-from ..outputs.files import atomic_write_text, dumps_strict, md_escape
+from ..models.setup import SyncPoint, TwoRobotPlacement
+from .grip import _say, insertion_line
+from .options import DryRunOptions
 
-__all__ = ["SYNC_NAMES", "output_names", "run_two_robot_dryrun", "shared_to_placement"]
+__all__ = ["SYNC_NAMES", "attempt", "output_names"]
 
-#: ASSUMPTION: the yoke's top lies this far beyond the jaw's mouth along the tool axis, so the
-#: open jaw is inserted onto the grip pin with the mouth clear of the yoke
-PIN_CLEAR = 0.03
-#: ESTIMATE: the yoke's section (HEB 120: 120 mm x 120 mm, EN 10365; tensile_60kN_shared.yaml)
-YOKE_SECTION = (0.12, 0.12)
-#: ESTIMATE: the yoke reaches this far beyond each grip pin [m]
-YOKE_OVERHANG = 0.06
-#: the jaw opens 40 mm (urdf/kr1000_titan): a grip pin is at most this thick [m]
-PIN_MAX_DIAMETER = 0.04
 #: load-phase checks: at least this many, the load point moving at most 1 mm between them
 LOAD_CHECKS_MIN, LOAD_CHECKS_MAX, LOAD_CHECK_STEP = 100, 400, 0.001
 SYNC_NAMES = ("SYNC_SPECIMEN_IN", "SYNC_R1_CLAMPED", "SYNC_LOAD_START", "SYNC_LOAD_END", "SYNC_R2_CLEAR")
@@ -82,124 +65,6 @@ def output_names(program: str) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- shared -> common
 
 
-def _frame_z(z, x_hint) -> np.ndarray:
-    """(3, 3) rotation with z along ``z`` and x along ``x_hint`` made orthogonal to it."""
-    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
-    x = np.asarray(x_hint, dtype=float) - (np.asarray(x_hint, dtype=float) @ z) * z
-    if np.linalg.norm(x) < 1e-9:
-        x = np.cross(z, [0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0])
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
-def _cyl_body(name, p0, p1, r, role, moves_with, gripped_by, note) -> Body:
-    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
-    T = np.eye(4)
-    T[:3, :3] = _frame_z(p1 - p0, [1.0, 0.0, 0.0])
-    T[:3, 3] = (p0 + p1) / 2
-    return Body(name, "cylinder", (float(r), float(np.linalg.norm(p1 - p0))), T, role, moves_with, tuple(gripped_by), note)
-
-
-def shared_to_placement(cand, cell, motion, result=None) -> TwoRobotPlacement:
-    """A shared placement (:class:`casp_twin.placement.shared.SharedCandidate`) as the common
-    :class:`TwoRobotPlacement`. ASSUMPTION (coop.md contract 1): at each grip point the yoke
-    carries a grip pin along that robot's tool axis, the specimen's diameter (at most 40 mm),
-    from ``PIN_CLEAR`` beyond the jaw's mouth up to the far end of its clamping faces; the yoke
-    (an ESTIMATE HEB 120 box) runs between the pins' feet; yoke and pins move with robot_1's TCP
-    during the load; the specimen stands from the fixture top to the load point (the yoke's
-    centre clamp holds its end there, at the grip height the statics assume)."""
-    from ..engines.timing import LoadComponent, components_from_motion
-    from ..placement.search import _cached_robot
-    from .fixture_world import SPECIMEN_DIAMETER, JawModel
-
-    names = [p.robot for p in cand.parts]
-    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
-    r_pin = min(diam, PIN_MAX_DIAMETER) / 2
-    bodies, grips, feet = [], [], []
-    for part in cand.parts:
-        jaw = JawModel.from_robot(robots[part.robot])
-        h = jaw.face_half_length if jaw is not None else 0.05
-        depth = jaw.depth if jaw is not None else 0.0
-        T = np.asarray(part.T_cell_start, dtype=float)
-        z, o = T[:3, 2], T[:3, 3]
-        p1 = o - h * z  # toward the robot: the end the jaw's mouth reaches first
-        p0 = o + (depth + PIN_CLEAR) * z  # the pin's foot on the yoke
-        nm = f"grip_{part.robot}"
-        bodies.append(_cyl_body(nm, p0, p1, r_pin, "grip", names[0], (part.robot,),
-                                f"ASSUMPTION: grip pin {2000 * r_pin:.0f} mm (the specimen's diameter, at most 40 mm), "
-                                f"from {1000 * (depth + PIN_CLEAR):.0f} mm beyond the TCP (the jaw's mouth + {1000 * PIN_CLEAR:.0f} mm) "
-                                f"to the far end of the {2000 * h:.0f} mm clamping faces"))
-        grips.append(Grip(part.robot, tuple(map(float, p0)), tuple(map(float, p1)), r_pin, nm))
-        feet.append((p0, z))
-    (f1, z1), (f2, _z2) = feet
-    span = float(np.linalg.norm(f2 - f1))
-    sy, sz = YOKE_SECTION
-    Ty = np.eye(4)
-    Ty[:3, :3] = _frame_z(-z1, f2 - f1)  # box z toward the robots, x along the yoke
-    Ty[:3, 3] = (f1 + f2) / 2 + z1 * (sz / 2)
-    bodies.append(Body("yoke_0", "box", (span + 2 * YOKE_OVERHANG, sy, sz), Ty, "yoke", names[0], (),
-                       f"ESTIMATE: HEB 120 section {1000 * sy:.0f} x {1000 * sz:.0f} mm, {span:.3f} m between the grip pins "
-                       f"+ {1000 * YOKE_OVERHANG:.0f} mm each side"))
-    f = cell.field
-    lx, ly = motion.fixture.footprint
-    hf = motion.fixture.height
-    fx, fy = (float(v) for v in cand.fixture_point)
-    Tf = np.eye(4)
-    c, s = math.cos(cand.fixture_yaw), math.sin(cand.fixture_yaw)
-    Tf[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    Tf[:3, 3] = (fx, fy, f.surface_z + hf / 2)
-    bodies.insert(0, Body("fixture_0", "box", (float(lx), float(ly), float(hf)), Tf, "fixture", None, (),
-                          f"the motion's fixture ({md_escape(motion.fixture.name)}): footprint and height from the motion file"))
-    lp = np.asarray(cand.load_point, dtype=float)
-    bodies.insert(1, _cyl_body("specimen_0", (fx, fy, f.surface_z + hf), lp, diam / 2, "specimen", None, (),
-                               "from the fixture top to the load point (the yoke's centre clamp); it stays put (not deformed) in the dry run"))
-    comps1 = components_from_motion(motion)  # robot_1's base frame (docs/two-robot.md)
-    R1 = np.asarray(cell.T_cell_base(names[0]), dtype=float)[:3, :3]
-    loads = []
-    for nm in names:
-        Tcb = np.asarray(cell.T_cell_base(nm), dtype=float)
-        Rb = Tcb[:3, :3].T @ R1
-        comps = tuple(LoadComponent(tuple(Rb @ np.asarray(cc.axis)), cc.rate, cc.amount, cc.angular) for cc in comps1)
-        piv = np.linalg.inv(Tcb) @ np.r_[lp, 1.0]
-        loads.append(ArmLoad(nm, comps, tuple(float(v) for v in piv[:3])))
-    S = len(cand.margin)
-    tau = np.linspace(0.0, float(motion.duration), S)
-    axis = None
-    lp0 = motion.load_paths[0]
-    if not lp0.rotary:
-        a = R1 @ (lp0.R_load @ np.asarray(lp0.direction, dtype=float))
-        axis = tuple(float(v) for v in a / np.linalg.norm(a))
-    info = {"load_point_cell": lp.tolist(), "fixture_point": [fx, fy], "fixture_yaw_deg": math.degrees(cand.fixture_yaw),
-            "yoke_span_m": span, "split": None if result is None else result.split,
-            "yoke": None if result is None else result.yoke,
-            "single_robot": None if result is None else result.single,
-            "required_wrench_cell": None if result is None or not len(result.required) else [float(v) for v in result.required],
-            "message": "" if result is None else result.message}
-    fixture = ((fx, fy, f.surface_z + hf / 2), (float(lx), float(ly), float(hf)), float(cand.fixture_yaw))
-    return TwoRobotPlacement("shared", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), tuple(bodies),
-                             tuple(grips), fixture, bool(cand.feasible), info, axis)
-
-
-def _place(cell, motion, opt: DryRunOptions):
-    """The mode's placement: (TwoRobotPlacement candidates best first, the result's JSON, message)."""
-    mode = motion.two_robot.mode
-    if mode == "shared":
-        from ..placement.shared import place_shared
-
-        res = place_shared(cell, motion, safety=opt.safety, margin=opt.margin)
-        cands = [c for c in ([res.best] if res.best is not None else []) + list(res.alternatives) if c.feasible]
-        return [shared_to_placement(c, cell, motion, res) for c in cands], res.to_json(cell), res.message
-    from ..placement import independent, opposed
-
-    mod, modname = (opposed, "place_opposed") if mode == "opposed" else (independent, "place_independent")
-    res = getattr(mod, modname)(cell, motion, safety=opt.safety, margin=opt.margin)
-    best = getattr(res, "best", None)
-    cands = [c for c in ([best] if best is not None else []) + list(getattr(res, "alternatives", []) or []) if getattr(c, "feasible", True)]
-    js = res.to_json(cell) if hasattr(res, "to_json") else {}
-    return [mod.to_placement(c, cell, motion) for c in cands], js, getattr(res, "message", "")
-
-
 # --------------------------------------------------------------------------- the scene
 
 
@@ -209,7 +74,7 @@ class _Scene:
 
     def __init__(self, cell, robots, plan: TwoRobotPlacement, margin: float):
         from ..engines.collision import CollisionWorld
-        from .fixture_world import JawModel
+        from ..placement.world import JawModel
 
         self.cell, self.robots, self.plan = cell, robots, plan
         self.world = CollisionWorld.from_cell(cell, robots, margin=margin)
@@ -347,141 +212,18 @@ def _n(ph) -> int:
 # --------------------------------------------------------------------------- the run
 
 
-def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, progress=print) -> DryRunResult:
-    """The two-robot dry run of ``motion`` (with a ``two_robot`` block) in ``cell``, written
-    into ``out_dir`` (:class:`casp_twin.outputs.files.RunDir` rules as the one-robot dry run).
-    ``ok`` (GO) only when the placement is feasible, both robots' every phase keeps the
-    clearance at common instants, and every timing check holds; else ``reason`` (NO-GO).
-    ``placement`` is the chosen :class:`TwoRobotPlacement`, ``trajectory`` a dict robot name ->
-    :class:`casp_twin.engines.timing.DryRunTrajectory` (both on one clock)."""
-    from ..models.cell import load_cell
-    from ..models.motion import load_motion
-    from ..outputs.files import RunDir
-
-    opt = options or DryRunOptions()
-    check_options(opt)
-    if opt.robot is not None:
-        raise InputError("--robot does not apply to a two-robot motion (both robots are used)")
-    if opt.placement_file is not None:
-        raise InputError("--placement is not built for two-robot motions (the dry run searches the placement)")
-    if opt.prefer is not None or not opt.snap:
-        raise InputError(f"{'--prefer' if opt.prefer is not None else '--no-snap'} does not apply to a two-robot motion "
-                         "(the placement is searched on the slot grid)")
-    if len(opt.program) + len("_robot_1") > 24:
-        raise InputError(f"--program {opt.program!r}: a two-robot run writes {opt.program}_robot_1 and _robot_2, "
-                         f"{len(opt.program) + 8} characters; KRL allows 24 (use at most 16)")
-    t_all = time.perf_counter()
-    if isinstance(cell, (str, Path)):
-        cell = load_cell(cell)
-    if isinstance(motion, (str, Path)):
-        motion = load_motion(motion)
-    if getattr(motion, "two_robot", None) is None:
-        raise InputError(f"{motion.source or motion.name}: has no two_robot block; use casp_twin.dryrun.run_dryrun")
-    if len(cell.robot_names) < 2:
-        raise InputError(f"{cell.source or cell.name}: a two-robot motion needs a cell with two robots, it has {len(cell.robot_names)}")
-    with RunDir(out_dir, output_names(opt.program), command="casp dryrun", option="--out", force=opt.force) as rd:
-        return _run(cell, motion, rd.path, opt, progress, t_all)
-
-
-def _run(cell, motion, out: Path, opt: DryRunOptions, progress, t_all) -> DryRunResult:
-    from ..placement.search import _cached_robot
-
-    res = DryRunResult(False, "", out)
-    nums = res.numbers
-    nums.update({"motion": motion.name, "cell": cell.name, "seed": opt.seed, "mode": motion.two_robot.mode,
-                 "options": {"safety": opt.safety, "margin_m": opt.margin, "clear_distance_m": opt.clear_distance,
-                             "insert_speed_m_s": opt.insert_speed, "clamp_s": opt.clamp_s, "release_s": opt.release_s,
-                             "period_s": opt.period, "export_period_s": opt.export_period}})
-    _say(progress, f"[1/6] two-robot placement ({motion.two_robot.mode}) of {motion.name} in {cell.name} ...")
-    t0 = time.perf_counter()
-    plans, pjson, msg = _place(cell, motion, opt)
-    stages = nums["stages_s"] = {"placement": time.perf_counter() - t0}
-    nums["placement_message"] = msg
-    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    chosen, rejected = None, []
-    for i, plan in enumerate(plans):
-        tag = "best placement" if i == 0 else f"alternative {i}"
-        _say(progress, f"      {tag}: " + ", ".join(f"{p.robot} {p.branch}" for p in plan.parts) + f", two-robot margin {plan.min_margin:.3f}")
-        att = _attempt(cell, motion, robots, plan, opt, progress)
-        if isinstance(att, str) and plan.mode == "opposed":
-            # no fixture: either robot can take the specimen by hand; the other inserts
-            _say(progress, f"      {att}; trying {plan.robots[1]} first (it takes the specimen by hand, {plan.robots[0]} inserts)")
-            alt = _attempt(cell, motion, robots, plan, opt, progress, order=plan.robots[::-1])
-            att = alt if not isinstance(alt, str) else f"{att}; {plan.robots[1]} first: {alt}"
-        if isinstance(att, str):
-            rejected.append({"candidate": tag, "reason": att})
-            _say(progress, f"      rejected: {att}")
-            continue
-        chosen = (plan, att)
-        break
-    nums["rejected"] = rejected
-    stages["dry_run"] = time.perf_counter() - t0 - stages["placement"]
-    pj = {"placement_search": pjson}
-    if chosen is not None:
-        pj["two_robot_placement"] = chosen[0].to_json()
-    atomic_write_text(out / "placement.json", dumps_strict(pj, indent=1))
-    res.files["placement.json"] = out / "placement.json"
-    if not plans:
-        res.reason = f"no feasible two-robot placement: {msg or 'none found'}"
-        _write_report(out, res, opt, None, None)
-        return res
-    if chosen is None:
-        res.reason = f"none of the {len(plans)} feasible placements has a collision-free two-robot dry run; the best: {rejected[0]['reason']}"
-        _write_report(out, res, opt, plans[0], None)
-        return res
-    plan, att = chosen
-    res.placement = plan
-    trajs, sync = att["trajs"], att["sync"]
-    res.trajectory = trajs
-    nums.update(att["numbers"])
-    problems = list(att["problems"])
-    # exports
-    t1 = time.perf_counter()
-    _say(progress, "[6/6] exports: both trajectories (CSV, JSON), both KRL programs, set-up sheet, report.md" + ("" if opt.simulate else ", preview.html") + " ...")
-    files = _exports(out, cell, motion, robots, plan, trajs, sync, opt, att)
-    res.files.update(files)
-    stages["exports"] = time.perf_counter() - t1
-    nums["run_s"] = time.perf_counter() - t_all
-    if problems:
-        res.reason = "; ".join(problems)
-    else:
-        res.ok = True
-    _write_report(out, res, opt, plan, att)
-    if opt.simulate:
-        from ..sim.two_robot import simulate_two_robot
-
-        t1 = time.perf_counter()
-        _say(progress, "[sim] the two-robot physics twin (PyBullet) ...")
-        sim = None
-        try:
-            sim = simulate_two_robot(cell, motion, robots, plan, trajs, out, opt.sim, progress)
-        finally:  # the preview in any case: with the simulated force when there is one
-            t2 = time.perf_counter()
-            res.files["preview.html"] = _preview(out, cell, motion, robots, plan, trajs, opt, (sim or {}).get("force_timeline"))
-            stages["preview"] = time.perf_counter() - t2
-        nums["simulation"] = sim
-        stages["simulation"] = time.perf_counter() - t1 - stages["preview"]
-        for k, v in (sim.get("files") or {}).items():
-            res.files[k] = Path(v)
-        if sim.get("ok") is False:  # as the one-robot dry run: a failed simulation is a NO-GO
-            res.ok = False
-            res.reason = "; ".join(r for r in (res.reason, f"simulation: {sim.get('reason')}") if r)
-        _write_report(out, res, opt, plan, att)  # once more, with the simulation's section
-    return res
-
-
 def _sync_name(plan, robot: str, what: str) -> str:
     return f"SYNC_R{plan.robots.index(robot) + 1}_{what}"
 
 
-def _attempt(cell, motion, robots, plan: TwoRobotPlacement, opt: DryRunOptions, progress, order=None):
+def attempt(cell, motion, robots, plan: TwoRobotPlacement, opt: DryRunOptions, progress, order=None):
     """The whole procedure for one placement: a dict of the pieces, or why not (str).
     ``order``: (first, second) robot (default robot_1 first; mode opposed may swap them when
     only robot_1 can insert along its tool axis: robot_2 then takes the specimen by hand)."""
-    from ..dryrun import segment_clearances
     from ..engines.planning import plan_joint_path
     from ..engines.timing import TimingLimits, motion_profile
-    from .fixture_world import jaw_cylinder_check
+    from ..placement.world import jaw_cylinder_check
+    from .grip import segment_clearances
     from .sync import sync_check
 
     st = {}
@@ -898,124 +640,3 @@ def _numbers(sc, plan, robots, lim, trajs, sync, segs, plans, g, open_checks, co
 
 # --------------------------------------------------------------------------- outputs
 
-
-def _exports(out, cell, motion, robots, plan, trajs, sync, opt, att) -> dict:
-    from ..outputs.two_robot import write_two_robot_exports
-
-    files = write_two_robot_exports(out, cell, motion, robots, plan, trajs, sync, opt,
-                                    clearance=att["ptp_clearance"] or None, preview=not opt.simulate)
-    return {k: Path(v) for k, v in files.items()}
-
-
-def _preview(out, cell, motion, robots, plan, trajs, opt, force_timeline) -> Path:
-    from ..outputs.two_robot import write_two_robot_preview
-
-    return write_two_robot_preview(out / "preview.html", cell, robots, plan, trajs, f"casp-twin two-robot dry run: {motion.name}",
-                                   float(opt.load_preview_s), force_timeline)
-
-
-def _write_report(out: Path, res: DryRunResult, opt: DryRunOptions, plan, att) -> None:
-    n = res.numbers
-    L = [f"# Two-robot dry run: {md_escape(n.get('motion'))} in {md_escape(n.get('cell'))} (mode {n.get('mode')})", ""]
-    if res.ok:
-        tp = n["two_robot_placement"]
-        mc = n.get("min_clearance") or {}
-        L.append(f"**GO**: both robots carry the load with a two-robot capacity margin (static capacity over the required load, "
-                 f"the smaller of the two robots') of at least {tp['min_margin']:.3f} against the {opt.safety:g} required, both keep "
-                 f"the {opt.margin:g} m clearance (distance between bodies) against each other and everything else at every "
-                 f"checked common instant, and the timing stays within each robot's joint limits."
-                 + (f" Closest approach: {mc['robot']} to {mc['object']} in {mc['phase']}, {mc['m']:.3f} m." if mc else ""))
-    else:
-        L.append(f"**NO-GO**: {md_escape(res.reason)}")
-    L += ["", "## Assumptions that bear on the verdict", "",
-          "- Robot data, capacities (+-10 %), timing limits and jaw dwells: as for the one-robot dry run (docs/dryrun.md); "
-          f"clamp {opt.clamp_s:g} s, release {opt.release_s:g} s (ASSUMPTIONS).",
-          f"- Clearance {opt.margin:g} m between every pair of bodies of both robots and the set-up, except a robot's jaw against the "
-          "cylinder it grips from the start of its insertion to the end of its departure (there the open jaw must not touch it and its "
-          "axis must stay inside the opening).",
-          "- Bodies of the set-up (placement.json `two_robot_placement.bodies`, each with its source):"]
-    if plan is not None:
-        L += [f"  - `{b.name}` ({b.kind} {', '.join(f'{1000 * v:.0f}' for v in b.params)} mm, {b.role}"
-              + (f", moves with {b.moves_with}'s TCP during the load" if b.moves_with else "") + f"): {md_escape(b.note)}" for b in plan.bodies]
-    if n.get("simulation"):
-        L.append("- Simulated (PyBullet, casp_twin.sim.two_robot): see section Simulation.")
-    else:
-        L.append("- Not simulated" + (f" ({n['simulation_note']})" if n.get("simulation_note") else " (`--no-sim`)")
-                 + ": the specimen's deformation and fracture, the clamping forces, the termination criteria (the whole path is run), "
-                 "both robots' deflection and dynamics under load, the force sharing by the cell's cooperation package, the cable tows.")
-    L.append("")
-    L.append(f"Seed {opt.seed}, planner {md_escape(opt.planner)}, timing period {1000 * opt.period:g} ms, approach/retreat at "
-             f"{100 * opt.velocity_scale:g} % of the datasheet joint speeds.")
-    L.append("")
-    L += ["## Placement", ""]
-    if n.get("placement_message"):
-        L += [md_escape(n["placement_message"]), ""]
-    tp = n.get("two_robot_placement")
-    if tp:
-        info = tp.get("info") or {}
-        if info.get("load_point_cell"):
-            lp = info["load_point_cell"]
-            L.append(f"Load point ({lp[0]:.3f}, {lp[1]:.3f}, {lp[2]:.3f}) m (cell frame); fixture at ({info['fixture_point'][0]:.3f}, "
-                     f"{info['fixture_point'][1]:.3f}) m, yaw {info['fixture_yaw_deg']:.1f} deg; split {info.get('split')}.")
-            L.append("")
-        L += ["| robot | branch | start TCP (base) [m] | A, B, C [deg] | q_start [deg] | margin min (step, joint) | start / end | wrench at the start, cell axes |",
-              "|---|---|---|---|---|---|---|---|"]
-        for p in tp["parts"]:
-            w = p["wrench_start_cell"]
-            L.append(f"| {p['robot']} | {p['branch']} | ({', '.join(f'{v:.3f}' for v in p['start_pose_base']['xyz'])}) | "
-                     f"({', '.join(f'{v:.1f}' for v in p['start_pose_base']['abc_deg'])}) | ({', '.join(f'{v:.2f}' for v in p['q_start_deg'])}) | "
-                     f"{p['min_margin']:.3f} ({p['min_margin_step']}, A{p['limiting_joint'] or '-'}) | {p['start_margin']:.3f} / {p['end_margin']:.3f} | "
-                     f"f = ({w[0] / 1e3:.2f}, {w[1] / 1e3:.2f}, {w[2] / 1e3:.2f}) kN, t = ({w[3] / 1e3:.2f}, {w[4] / 1e3:.2f}, {w[5] / 1e3:.2f}) kN*m |")
-        L += ["", f"Two-robot margin (the smaller of both) along the path: min {tp['min_margin']:.3f}; load duration {tp['load_duration_s']:.1f} s.", ""]
-    for r in n.get("rejected") or []:
-        L.append(f"- rejected {r['candidate']}: {md_escape(r['reason'])}")
-    if n.get("rejected"):
-        L.append("")
-    if res.ok or n.get("robots"):
-        L += ["## Procedure (one clock for both robots)", ""]
-        c = n.get("concurrency") or {}
-        L += ["Prioritised planning (docs/two-robot.md): each approach and retreat is planned (OMPL, seeded, densely re-validated) "
-              "with the other robot standing where it is then; " + md_escape(c.get("reason") or "") + ".", ""]
-        L += ["| robot | phase | jaw | from [s] | duration [s] | joint path [rad] | TCP path [m] | max vel / limit | max acc / limit |",
-              "|---|---|---|---:|---:|---:|---:|---:|---:|"]
-        for rn, d in n["robots"].items():
-            for ph in d["phases"]:
-                L.append(f"| {rn} | {ph['phase']} | {ph['jaw']} | {ph['t_start_s']:.2f} | {ph['duration_s']:.2f} | {ph['joint_path_rad']:.3f} | "
-                         f"{ph['tcp_path_m']:.4f} | {ph['max_velocity_ratio']:.3f} | {ph['max_acceleration_ratio']:.3f} |")
-        L += ["", f"Total {n['total_s']:.2f} s on both clocks ({n['samples_timed']} samples each, {1000 * opt.period:g} ms apart)."]
-        for rn, d in n["robots"].items():
-            ld = next((ph for ph in d["phases"] if ph["phase"] == "load" and "speed_error" in ph), None)
-            if ld is not None:
-                L.append(f"{rn}'s load: the rate along (or about) each load path's axis within {100 * ld['speed_error']:.4f} % of the "
-                         "test velocity while cruising (bound 1 %; linear rates measured at its load point: the TCP, or the point it turns about).")
-        L.append("")
-        L += ["## Sync points", "", "| name | t [s] | waits | what has happened |", "|---|---:|---|---|"]
-        L += [f"| {s['name']} | {s['t_s']:.2f} | {', '.join(s['waits'])} | {md_escape(s['text'])} |" for s in n["sync"]]
-        L.append("")
-        for k, v in (n.get("planning") or {}).items():
-            how = "direct: the straight joint segment is collision-free" if v["planner"] == "direct" else v["planner"]
-            L.append(f"- {k} ({how}): {v['waypoints']} waypoints, {v['length_rad']:.3f} rad, planned in {v['planning_s']:.3f} s, "
-                     f"validated in {v['validation_s']:.3f} s ({v['checks']} checks)")
-        L.append("")
-        L += open_jaw_lines(n.get("open_jaw_checks"), "its grip", "grip")
-        L += ["## Closest approaches", "",
-              f"Clearance [m] of each robot (tool included) to the other robot and each body, per phase, measured at up to 12 common "
-              f"instants per phase (the other robot and the carried bodies where they are at that instant); every instant of the "
-              f"timeline is checked against the {opt.margin:g} m clearance (densified to <= 1 deg per joint of either robot; the load "
-              f"at its check samples, the load point <= 1 mm apart). A jaw is left out against its own grip while engaged.", ""]
-        for rn, tab in (n.get("clearance") or {}).items():
-            objs = sorted({o for row in tab for o in row["per_object_m"]})
-            L += [f"**{rn}**", "", "| phase | from [s] | " + " | ".join(objs) + " |", "|---|---:|" + "---|" * len(objs)]
-            for row in tab:
-                cells = [f"{row['per_object_m'][o]:.3f} ({(row['per_object_link'].get(o) or '').split('/')[-1]})" if o in row["per_object_m"] else "n/a"
-                         for o in objs]
-                L.append(f"| {row['phase']} | {row['t_start_s']:.2f} | " + " | ".join(cells) + " |")
-            L.append("")
-    sim = n.get("simulation")
-    if sim:
-        sec = sim.get("report_section")
-        L += [sec, ""] if sec else ["## Simulation", "", "```", dumps_strict({k: v for k, v in sim.items() if k != "files"}, indent=1, default=str)[:4000], "```", ""]
-    files = sorted(set(res.files) | {"report.md"})
-    L += ["## Files", ""] + [f"- `{k}`" for k in files] + [""]
-    atomic_write_text(out / "report.md", "\n".join(L))
-    res.files["report.md"] = out / "report.md"

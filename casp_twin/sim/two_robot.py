@@ -862,7 +862,7 @@ def _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, 
 
 def _write_outputs(out: Path, motion, names, rec, rec_r, res) -> dict:
     from ..outputs.files import atomic_open, atomic_write_text, dumps_strict
-    from .output import append_report
+    from ..outputs.simulation import append_report
 
     files = {}
     p = out / "simulation.csv"
@@ -957,7 +957,7 @@ def _plot(path: Path, motion, names, rec, rec_r, res) -> Path:
 
 def report_section(n: dict, names) -> str:
     """The report section (markdown) of a two-robot simulation."""
-    from .output import SECTION
+    from ..outputs.simulation import SECTION
 
     L = [SECTION + ": two robots", ""]
     L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + n['reason']}**")

@@ -21,7 +21,7 @@ def write_csv(path, res) -> Path:
     wrench at the TCP, base axes, what the robot exerts on the specimen); ``criteria_holding``: the
     numbers (1-based) of the termination sets that hold at that row, ``;``-separated."""
     c = res.columns
-    from ..outputs.files import atomic_open
+    from .files import atomic_open
 
     path = Path(path)
     with atomic_open(path, "w") as fh:
@@ -82,7 +82,7 @@ def write_plot(path, res, title: str = "") -> Path:
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8)
     axes[0, 0].set_title(title or "simulated test: force-displacement")
     fig.tight_layout()
-    from ..outputs.files import atomic_path
+    from .files import atomic_path
 
     path = Path(path)
     try:
@@ -175,7 +175,7 @@ def append_report(report: Path, section: str) -> None:
         text = head.rstrip() + "\n\n" + section + ("\n" + tail if tail else "")
     else:
         text = text.rstrip() + "\n\n" + section
-    from ..outputs.files import atomic_write_text
+    from .files import atomic_write_text
 
     atomic_write_text(report, text)
 
@@ -189,7 +189,22 @@ def write_json(path, res, retime_rep=None) -> Path:
         n["dynamics"] = {k: {"peak_ratio": c.ratio.tolist(), "at_s": c.at_s.tolist(), "ok": c.ok} for k, c in retime_rep.checks.items()}
         n["retimed"] = {k: [{"segment": i + 1, "factor": kk, "duration_before_s": d0, "duration_after_s": d1} for i, kk, d0, d1 in v]
                         for k, v in retime_rep.segments.items() if v}
-    from ..outputs.files import atomic_write_text, dumps_strict
+    from .files import atomic_write_text, dumps_strict
 
     atomic_write_text(path, dumps_strict(n, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     return Path(path)
+
+
+def force_timeline(res, n_max: int = 800) -> dict:
+    """The simulated force along the load path as the preview's overlay reads it: ``t`` [s, the
+    trajectory's clock] and ``n`` [N], at most ``n_max`` points (every recorded point when fewer)."""
+    c = res.columns
+    t = np.asarray(c.get("t", []), dtype=float)
+    f = np.asarray(c.get("f_along", []), dtype=float)
+    if t.size == 0 or f.size != t.size:
+        return {"t": [], "n": []}
+    k = np.unique(np.round(np.linspace(0, t.size - 1, min(n_max, t.size))).astype(int))
+    return {"t": np.round(t[k], 4).tolist(), "n": np.round(np.abs(f[k]), 1).tolist()}
+
+
+OUTPUT_FILES = ("simulation.csv", "force_displacement.png", "simulation.json")
