@@ -450,7 +450,7 @@ def _placement_numbers(cand, pr, cell) -> dict:
 
 
 def _place(cell, motion, opt: DryRunOptions):
-    """The mode's placement: (TwoRobotPlacement candidates best first, the result's JSON, message)."""
+    """The mode's placement: (SetupPlan candidates best first, the result's JSON, message)."""
     mode = motion.two_robot.mode
     if mode == "shared":
         from .placement.shared import place_shared, to_placement
@@ -473,7 +473,7 @@ def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = 
     into ``out_dir`` (:class:`casp_twin.outputs.files.RunDir` rules as the one-robot dry run).
     ``ok`` (GO) only when the placement is feasible, both robots' every phase keeps the
     clearance at common instants, and every timing check holds; else ``reason`` (NO-GO).
-    ``placement`` is the chosen :class:`TwoRobotPlacement`, ``trajectory`` a dict robot name ->
+    ``placement`` is the chosen :class:`SetupPlan`, ``trajectory`` a dict robot name ->
     :class:`casp_twin.engines.timing.DryRunTrajectory` (both on one clock)."""
     from .models.cell import load_cell
     from .models.motion import load_motion

@@ -1,6 +1,6 @@
 """Two-robot exports (casp_twin.outputs.two_robot) of a real two-robot procedure: the shared 60 kN pull
 (scenes/motions/tensile_60kN_shared.yaml) placed by casp_twin.placement.shared.place_shared, converted
-to a TwoRobotPlacement by a small builder here (the dry run's own adapter is coopdry's), timed by
+to a SetupPlan by a small builder here (the dry run's own adapter is coopdry's), timed by
 casp_twin.engines.timing (joint paths home -> pre-position, the insertion, the jaw dwell, a 0.5 mm piece of
 the load path, the departure, the retreat) and padded with ``wait`` holds to one clock.
 
@@ -37,7 +37,7 @@ from casp_twin.errors import InputError
 from casp_twin.models.cell import load_cell
 from casp_twin.models.motion import load_motion
 from casp_twin.models.robot import robot_for_placement
-from casp_twin.models.setup import ArmLoad, Body, Grip, SyncPoint, TwoRobotPlacement
+from casp_twin.models.setup import ArmLoad, Body, Grip, SetupPlan, SyncPoint
 from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv
 from casp_twin.outputs.two_robot import write_two_robot_exports
 from casp_twin.placement.shared import place_shared
@@ -50,8 +50,8 @@ LOAD_PIECE = 0.0005  # [m]: the first 0.5 mm of the 10 cm pull (6 s at 5 mm/min)
 CLEAR = 0.10  # [m] pre-position back along the tool axis
 
 
-def _placement(cell, motion, res) -> TwoRobotPlacement:
-    """The shared candidate as a TwoRobotPlacement: fixture, specimen (fixture top -> load point),
+def _placement(cell, motion, res) -> SetupPlan:
+    """The shared candidate as a SetupPlan: fixture, specimen (fixture top -> load point),
     yoke (a box between the grip points, moves with robot_1), a grip pin per robot along its tool
     axis (contract 1 of the coop plan)."""
     c = res.best
@@ -89,7 +89,7 @@ def _placement(cell, motion, res) -> TwoRobotPlacement:
         loads.append(ArmLoad(p.robot, comps))
     S = len(c.margin)
     tau = np.linspace(0.0, loads[0].duration, S)
-    return TwoRobotPlacement("shared", c.parts, c.margin, tau, tuple(loads), tuple(bodies), tuple(grips),
+    return SetupPlan("shared", c.parts, c.margin, tau, tuple(loads), tuple(bodies), tuple(grips),
                              fixture=((fx, fy, f.surface_z + h / 2), (lx, ly, h), c.fixture_yaw), feasible=c.feasible,
                              info={"load_point": lp.tolist()})
 

@@ -165,7 +165,7 @@ def test_no_collision_under_pybullet(cell, res):
 
 
 def test_to_placement_contract(cell, res):
-    """The TwoRobotPlacement of contract 1: bodies, grips on the pins, each robot's load in its
+    """The SetupPlan of contract 1: bodies, grips on the pins, each robot's load in its
     base frame (by hand), the margins and the time base."""
     b = res.best
     tp = to_placement(b, cell, load_motion(BEAM))

@@ -3,7 +3,7 @@
 Inputs from real code paths (contract 6 of the two-robot plan, until the two-robot dry run
 exists): the shared placement of scenes/motions/tensile_60kN_shared.yaml
 (:func:`casp_twin.placement.shared.place_shared`, split fixed at 50/50), turned into a
-:class:`casp_twin.models.setup.TwoRobotPlacement` by :func:`shared_plan` below, and per robot a
+:class:`casp_twin.models.setup.SetupPlan` by :func:`shared_plan` below, and per robot a
 clamp dwell, the load phase (:func:`casp_twin.engines.timing.time_motion`) and a release dwell, all on one
 clock. References: the static model ``g + J^T w`` for half the force (numpy kinematics), the
 specimen law evaluated by hand at the simulated elongation, the series-spring equation with the
@@ -35,10 +35,10 @@ def _T(R, p):
 
 
 def shared_plan(cell, motion, res):
-    """The TwoRobotPlacement of a shared placement result (what coopdry's to_placement
+    """The SetupPlan of a shared placement result (what coopdry's to_placement
     will provide; this builder is the tests' own, geometry ASSUMPTIONS as in coop.md contract 1)."""
     from casp_twin.engines.timing import LoadComponent, components_from_motion
-    from casp_twin.models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
+    from casp_twin.models.setup import ArmLoad, Body, Grip, SetupPlan
 
     c = res.best or res.closest
     names = tuple(p.robot for p in c.parts)
@@ -76,7 +76,7 @@ def shared_plan(cell, motion, res):
         grips.append(Grip(p.robot, tuple(p0), tuple(p1), min(r, 0.02), f"grip_{p.robot}"))
     u = (R1 @ (lp.R_load @ np.asarray(lp.direction, float)))
     info = {"load_point_cell": [float(v) for v in c.load_point], "split": res.split}
-    return TwoRobotPlacement("shared", tuple(c.parts), c.margin, tau, tuple(loads), tuple(bodies), tuple(grips),
+    return SetupPlan("shared", tuple(c.parts), c.margin, tau, tuple(loads), tuple(bodies), tuple(grips),
                              fixture=((fx, fy, f.surface_z + h / 2), (lx, ly, h), c.fixture_yaw), feasible=res.feasible,
                              info=info, specimen_law_axis=tuple(float(v) for v in u))
 
@@ -288,7 +288,7 @@ def opposed_run(shared_run, tmp_path_factory):
     """Mode opposed on the shared placement's two grips (1 m apart along cell x): the specimen
     (the test curve) between the two TCPs, robot_2 pulls along +x, robot_1 holds still."""
     from casp_twin.engines.timing import LoadComponent
-    from casp_twin.models.setup import ArmLoad, TwoRobotPlacement
+    from casp_twin.models.setup import ArmLoad, SetupPlan
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
 
@@ -299,7 +299,7 @@ def opposed_run(shared_run, tmp_path_factory):
     parts = (replace(plan.parts[0], w_cell=np.tile(np.r_[-F2 * u, 0, 0, 0], (len(plan.tau), 1))),
              replace(plan.parts[1], w_cell=np.tile(np.r_[F2 * u, 0, 0, 0], (len(plan.tau), 1))))
     comp2 = (LoadComponent(tuple(parts[1].R_cell_base.T @ u), 3.0 * v, LOAD_LEN_OPPOSED),)
-    op = TwoRobotPlacement("opposed", parts, plan.margin, plan.tau, (ArmLoad("robot_1", ()), ArmLoad("robot_2", comp2)),
+    op = SetupPlan("opposed", parts, plan.margin, plan.tau, (ArmLoad("robot_1", ()), ArmLoad("robot_2", comp2)),
                            (), plan.grips, fixture=None, specimen_law_axis=tuple(u))
     trajs = _two_trajs(robots, parts, [(), comp2])
     out = tmp_path_factory.mktemp("coop_sim_opposed")
@@ -342,7 +342,7 @@ def independent_run(shared_run, tmp_path_factory):
     has a force set (not judged on a nominal wrench) and a distance set at 0.45 of its length."""
     from casp_twin.engines.timing import LoadComponent, components_from_motion
     from casp_twin.models.motion import Criterion
-    from casp_twin.models.setup import ArmLoad, TwoRobotPlacement
+    from casp_twin.models.setup import ArmLoad, SetupPlan
     from casp_twin.sim.run import SimOptions
     from casp_twin.sim.two_robot import simulate_two_robot
 
@@ -355,7 +355,7 @@ def independent_run(shared_run, tmp_path_factory):
     force = Criterion(type="force", value=1000.0, component="magnitude", force_drop_ratio=None, window=None, min_force=None)
     mi = replace(m, two_robot=None, load_paths=(replace(lp, robot="robot_1", length=LOAD_LEN, termination=((dist(LOAD_LEN),),)),
                                                 replace(lp, robot="robot_2", length=LOAD_LEN, termination=((force,), (dist(0.45 * LOAD_LEN),)))))
-    ind = TwoRobotPlacement("independent", plan.parts, plan.margin, plan.tau, (ArmLoad("robot_1", c1), ArmLoad("robot_2", c2)),
+    ind = SetupPlan("independent", plan.parts, plan.margin, plan.tau, (ArmLoad("robot_1", c1), ArmLoad("robot_2", c2)),
                             plan.bodies[:2], plan.grips, fixture=plan.fixture)
     trajs = _two_trajs(robots, plan.parts, [c1, c2])
     out = tmp_path_factory.mktemp("coop_sim_independent")

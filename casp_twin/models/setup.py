@@ -1,8 +1,7 @@
-"""What every two-robot mode hands to the two-robot dry run (``docs/two-robot.md``).
-
-The three modes (``shared``, ``opposed``, ``independent``) differ in how their placement is
-searched; once a placement is chosen the dry run, the timing, the exports, the preview and the
-simulation treat them alike. This module is that common interface:
+"""The set-up of a test as data: what a placement of any set-up (one robot on a fixture-clamped
+specimen, or two robots in mode ``shared``, ``opposed`` or ``independent``;
+``docs/two-robot.md``) hands to the stages after it. Once a placement is chosen the grip
+procedure, the timing, the exports, the preview and the simulation take this one form:
 
 - :class:`Body`: a rigid body of the test set-up in the collision world (fixture, specimen,
   yoke, clamped component, grip pin), its pose at the start of the load and how it moves
@@ -11,16 +10,17 @@ simulation treat them alike. This module is that common interface:
   yoke or of the component), at the start of the load, cell frame;
 - :class:`ArmLoad`: one robot's part of the load motion, as load-path components in its own
   base frame (empty: the robot holds still, e.g. the resisting robot of an ``opposed`` test);
-- :class:`TwoRobotPlacement`: the chosen placement: both robots' parts
-  (:class:`casp_twin.placement.shared.RobotPart`: branch, start pose, joint path, margins, wrenches
-  per step), the bodies, the grips, the loads on one time base, the mode's own numbers;
-- :class:`SyncPoint`: a point in the common time base where both robots' programs meet
+- :class:`RobotPart`: one robot's placement (branch, start pose, joint path, margins and
+  wrenches per step);
+- :class:`SetupPlan`: the chosen placement: every robot's part, the bodies, the grips, the
+  loads on one time base, the mode's own numbers;
+- :class:`SyncPoint`: a point in the common time base where the robots' programs meet
   (KRL: named signals and comments; the cell's cooperation package does the real handshake).
 
-Time base: the load motion of both robots runs on one motion time ``tau`` [s] (the slower of
-the two loads sets its length; a robot whose load is shorter holds its end pose, still
-loaded, until the other finishes). ``TwoRobotPlacement.tau`` gives the motion time of each
-placement step, so per-step numbers (margins, wrenches) can be put on the trajectory clock.
+Time base: the load motion of every robot runs on one motion time ``tau`` [s] (the slowest
+load sets its length; a robot whose load is shorter holds its end pose, still loaded, until
+the others finish). ``SetupPlan.tau`` gives the motion time of each placement step, so
+per-step numbers (margins, wrenches) can be put on the trajectory clock.
 
 Frames: cell frame unless a name says ``base``. Wrenches are what each robot exerts on the
 part it grips at its TCP [N, N*m].
@@ -28,14 +28,80 @@ part it grips at its TCP [N, N*m].
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["ArmLoad", "Body", "Grip", "SyncPoint", "TwoRobotPlacement"]
+from .poses import pose_dict
+
+__all__ = ["ArmLoad", "Body", "Grip", "RobotPart", "SetupPlan", "SyncPoint"]
 
 ROBOTS = ("robot_1", "robot_2")
+
+
+_WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
+
+
+def _fin(v):
+    return float(v) if np.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class RobotPart:
+    """One robot's part of a set-up's placement (any set-up: one robot, shared, opposed, independent).
+
+    Attributes:
+        robot: the cell's robot name. branch: IK branch label. T_base_start / T_cell_start:
+            (4, 4) TCP at the start in its base frame / the cell frame. Q: (S, 6) joint path
+            [rad]. margins: (S,) its margin for its share at each step. limiting: (S,) joint
+            1..6 that limits it (0: none). w_cell: (S, 6) its wrench at its TCP, cell axes
+            [N, N*m] (for the required load). R_cell_base: (3, 3).
+    """
+
+    robot: str
+    branch: str
+    T_base_start: np.ndarray
+    T_cell_start: np.ndarray
+    Q: np.ndarray
+    margins: np.ndarray
+    limiting: np.ndarray
+    w_cell: np.ndarray
+    R_cell_base: np.ndarray
+
+    @property
+    def q_start(self) -> np.ndarray:
+        return self.Q[0]
+
+    def w_base(self, k: int = 0) -> np.ndarray:
+        return _block_rot(self.R_cell_base.T) @ self.w_cell[k]
+
+    def to_json(self, with_path: bool = True) -> dict:
+        k = int(np.argmin(self.margins))
+        out = {
+            "robot": self.robot,
+            "branch": self.branch,
+            "start_pose": pose_dict(self.T_base_start),
+            "start_pose_cell": pose_dict(self.T_cell_start),
+            "q_start": [float(v) for v in self.Q[0]],
+            "q_start_deg": [math.degrees(float(v)) for v in self.Q[0]],
+            "min_margin": _fin(self.margins[k]),
+            "limiting_joint": int(self.limiting[k]) or None,
+            "wrench_start_cell": {n: float(v) for n, v in zip(_WNAMES, self.w_cell[0], strict=True)},
+            "wrench_start_base": {n: float(v) for n, v in zip(_WNAMES, self.w_base(0), strict=True)},
+            "wrench_units": "N (fx, fy, fz), N*m (ta, tb, tc): what the robot exerts at its TCP",
+        }
+        if with_path:
+            out["q_path"] = [[float(v) for v in q] for q in self.Q]
+        return out
+
+
+def _block_rot(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> (6, 6) block-diagonal [[R, 0], [0, R]] (a wrench's frame change)."""
+    B = np.zeros((6, 6))
+    B[:3, :3] = B[3:, 3:] = np.asarray(R, dtype=float)
+    return B
 
 
 @dataclass(frozen=True)
@@ -110,7 +176,7 @@ class ArmLoad:
 
 @dataclass(frozen=True)
 class SyncPoint:
-    """A meeting point of both robots' programs on the common clock.
+    """A meeting point of the robots' programs on the common clock.
 
     ``name``: signal-style name (``SYNC_R1_CLAMPED``, ``SYNC_LOAD_START``, ...), ``t`` [s]
     on the dry run's clock, ``waits``: the robots that wait there for the other, ``text``: what
@@ -123,19 +189,20 @@ class SyncPoint:
 
 
 @dataclass(frozen=True)
-class TwoRobotPlacement:
-    """A chosen two-robot placement, whatever the mode.
+class SetupPlan:
+    """A chosen placement of a set-up of one or more robots, whatever the mode.
 
     Attributes:
-        mode: ``shared`` | ``opposed`` | ``independent``.
-        parts: (robot_1's, robot_2's) :class:`casp_twin.placement.shared.RobotPart` (robot name,
-            branch, start TCP base/cell, joint path ``Q (S, 6)`` at the placement steps, margin
-            and limiting joint per step, wrench per step at its TCP in cell axes).
-        margin: (S,) the two-robot margin (the smaller of the two robots') per step.
+        mode: ``single`` (one robot, the specimen clamped in a fixture) | ``shared`` |
+            ``opposed`` | ``independent``.
+        parts: one :class:`RobotPart` per robot of the set-up, in the set-up's robot order
+            (robot name, branch, start TCP base/cell, joint path ``Q (S, 6)`` at the placement
+            steps, margin and limiting joint per step, wrench per step at its TCP in cell axes).
+        margin: (S,) the set-up's margin (the smallest of its robots') per step.
         tau: (S,) motion time of each step [s] (0 at the start of the load).
-        loads: (robot_1's, robot_2's) :class:`ArmLoad` on one time base.
+        loads: one :class:`ArmLoad` per robot, on one time base.
         bodies: the set-up's rigid bodies (:class:`Body`).
-        grips: (robot_1's, robot_2's) :class:`Grip`.
+        grips: one :class:`Grip` per robot.
         fixture: ``(center (3,), size (3,), yaw)`` [m, rad] of the fixture on the field, or
             None (``opposed``: the specimen hangs between the grippers).
         feasible: margins >= safety along the path and no collision at the checked steps.
@@ -148,17 +215,17 @@ class TwoRobotPlacement:
     parts: tuple
     margin: np.ndarray
     tau: np.ndarray
-    loads: tuple[ArmLoad, ArmLoad]
+    loads: tuple[ArmLoad, ...]
     bodies: tuple[Body, ...]
-    grips: tuple[Grip, Grip]
+    grips: tuple[Grip, ...]
     fixture: tuple | None = None
     feasible: bool = True
     info: dict[str, Any] = field(default_factory=dict)
     specimen_law_axis: tuple[float, float, float] | None = None
 
     @property
-    def robots(self) -> tuple[str, str]:
-        return (self.parts[0].robot, self.parts[1].robot)
+    def robots(self) -> tuple[str, ...]:
+        return tuple(p.robot for p in self.parts)
 
     @property
     def min_margin(self) -> float:

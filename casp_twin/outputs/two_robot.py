@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..models.setup import SyncPoint, TwoRobotPlacement
+from ..models.setup import SetupPlan, SyncPoint
 
 __all__ = [
     "DEFAULT_SYNC_IO",
@@ -56,7 +56,7 @@ _HOLDING = ("clamp", "load")  # phases in which a robot's jaw is closed on its g
 
 
 # --------------------------------------------------------------------------- checks, rows
-def _check(plan: TwoRobotPlacement, trajs: dict, sync) -> tuple[list[str], list[SyncPoint]]:
+def _check(plan: SetupPlan, trajs: dict, sync) -> tuple[list[str], list[SyncPoint]]:
     names = list(plan.robots)
     if set(trajs) != set(names):
         raise InputError(f"two-robot exports: trajectories must be given for {', '.join(names)}, got {', '.join(map(str, trajs))}")
@@ -343,7 +343,7 @@ def _pivot_load(robot, ph, T_rb_inv=None, chord: float = 1e-4):
     return KrlLoad(tuple(P), velocity=v, angular_velocity=w)
 
 
-def krl_programs(cell, motion, robots: dict, plan: TwoRobotPlacement, trajs: dict, sync, options, clearance=None) -> dict:
+def krl_programs(cell, motion, robots: dict, plan: SetupPlan, trajs: dict, sync, options, clearance=None) -> dict:
     """Both robots' :class:`casp_twin.outputs.export.KrlProgram` (role -> program), see the module doc.
 
     ``clearance``: robot name -> {``approach``/``retreat``: (W-1,) smallest clearance along each
@@ -407,7 +407,7 @@ def _tcp_cell(cell, robot, name: str, q) -> np.ndarray:
     return np.asarray(cell.T_cell_base(name), dtype=float) @ robot.fk(np.atleast_2d(q), check=False)
 
 
-def _body_tracks(cell, robots: dict, plan: TwoRobotPlacement, trajs: dict) -> dict:
+def _body_tracks(cell, robots: dict, plan: SetupPlan, trajs: dict) -> dict:
     """Object name -> (K, 4, 4) cell poses of every body that moves with a robot's TCP during the
     load (``Body.moves_with``): rigidly with that TCP from its load start to its load end, then
     held where the load left it."""
@@ -433,7 +433,7 @@ def _body_tracks(cell, robots: dict, plan: TwoRobotPlacement, trajs: dict) -> di
     return out
 
 
-def write_two_robot_preview(path, cell, robots: dict, plan: TwoRobotPlacement, trajs: dict, title: str,
+def write_two_robot_preview(path, cell, robots: dict, plan: SetupPlan, trajs: dict, title: str,
                             load_preview_s: float = 6.0, force_timeline=None, fps: int = 10) -> Path:
     """``preview.html``: both robots animated on the common clock (module doc)."""
     from ..engines import preview as pv
@@ -519,7 +519,7 @@ def write_two_robot_preview(path, cell, robots: dict, plan: TwoRobotPlacement, t
 
 
 # --------------------------------------------------------------------------- set-up sheet
-def sheet_numbers_two(cell, motion, plan: TwoRobotPlacement, sync) -> dict:
+def sheet_numbers_two(cell, motion, plan: SetupPlan, sync) -> dict:
     """The numbers the two-robot set-up sheet prints (JSON-ready)."""
     from .setup_sheet import _abc, _deg, slot_number
 
@@ -606,7 +606,7 @@ def _side_view(ex, f, n, plan, cols) -> None:
     ex.tick_params(labelsize=6)
 
 
-def write_two_robot_setup_sheet(out_dir, cell, motion, plan: TwoRobotPlacement, sync, programs=None,
+def write_two_robot_setup_sheet(out_dir, cell, motion, plan: SetupPlan, sync, programs=None,
                                 test_name: str | None = None, date: str | None = None, dpi: int = 150) -> dict:
     """``setup.png`` and ``setup.pdf`` for a two-robot test: the field from above to scale with
     both bases, both start TCPs and force directions, the fixture (position from the field edges
@@ -763,7 +763,7 @@ def write_two_robot_setup_sheet(out_dir, cell, motion, plan: TwoRobotPlacement, 
 
 
 # --------------------------------------------------------------------------- all of it
-def write_two_robot_exports(out_dir, cell, motion, robots, plan: TwoRobotPlacement, trajs: dict, sync: list,
+def write_two_robot_exports(out_dir, cell, motion, robots, plan: SetupPlan, trajs: dict, sync: list,
                             options, clearance: dict | None = None, force_timeline=None,
                             preview: bool = True) -> dict[str, Path]:
     """Write every two-robot export into ``out_dir`` (module doc); returns file name -> path.
@@ -772,7 +772,7 @@ def write_two_robot_exports(out_dir, cell, motion, robots, plan: TwoRobotPlaceme
         cell, motion: the :class:`casp_twin.models.cell.Cell` and :class:`casp_twin.models.motion.Motion`.
         robots: robot name -> :class:`casp_twin.models.robot.Robot` for every robot of the cell (the
             preview draws them all; the two of ``plan.robots`` run the test).
-        plan: the chosen :class:`TwoRobotPlacement`.
+        plan: the chosen :class:`SetupPlan`.
         trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock (the
             same sample times); phases from approach, insert, clamp, wait, load, release,
             depart, retreat (``wait``: the robot holds still for the other).

@@ -45,7 +45,8 @@ import numpy as np
 from ..errors import InputError
 from ..kernels.ik import LABELS
 from ..models.poses import matrix_to_abc
-from .shared import RobotPart, _fin, _kn, _statics, path_collision_shared
+from ..models.setup import RobotPart, _fin
+from .shared import _kn, _statics, path_collision_shared
 from .split import _block_rot as _blockrot
 
 __all__ = ["IndependentCandidate", "IndependentResult", "format_independent", "independent_world", "place_independent", "to_placement"]
@@ -723,14 +724,14 @@ def format_independent(res: IndependentResult, cell=None) -> str:
 
 
 def to_placement(cand: IndependentCandidate, cell, motion):
-    """The chosen placement as :class:`casp_twin.models.setup.TwoRobotPlacement` (contract 1 of
+    """The chosen placement as :class:`casp_twin.models.setup.SetupPlan` (contract 1 of
     the two-robot work): the fixture and the component (boxes, static), the grip pins
     (cylinders, bolted to the component, gripped by and moving with their robot during the
     load), each robot's load as :class:`~casp_twin.models.setup.ArmLoad` in its base frame
     (components in it, turned with the set-up; rotations about its TCP), margins and ``tau``
     per common step."""
     from ..engines.timing import LoadComponent
-    from ..models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
+    from ..models.setup import ArmLoad, Body, Grip, SetupPlan
 
     spec = motion.two_robot
     fixture, comp, pins = _bodies(motion, cand)
@@ -785,7 +786,7 @@ def to_placement(cand: IndependentCandidate, cell, motion):
         "note": "each robot's load path is its own; the component is static in the collision world (its deformation and "
                 "the coupling of the two loads through it are not modelled)",
     }
-    return TwoRobotPlacement(
+    return SetupPlan(
         mode="independent", parts=tuple(cand.parts), margin=cand.margin.copy(), tau=cand.tau.copy(), loads=(loads[0], loads[1]),
         bodies=tuple(bodies), grips=(grips[0], grips[1]),
         fixture=(fixture[1].copy(), fixture[2].copy(), float(fixture[3])), feasible=bool(cand.feasible), info=info,

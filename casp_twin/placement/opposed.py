@@ -50,7 +50,8 @@ import numpy as np
 from ..errors import InfeasibleError, InputError
 from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
-from .shared import RobotPart, _fin, path_collision_shared
+from ..models.setup import RobotPart, _fin
+from .shared import path_collision_shared
 from .split import _block_rot as _blockrot
 from .split import adjoint_to, opposed_wrenches
 
@@ -608,13 +609,13 @@ def _suggest(cell, motion, prob, step, safety, collision, margin, angle_step_deg
 
 
 def to_placement(cand: OpposedCandidate, cell, motion):
-    """The chosen opposed placement as :class:`casp_twin.models.setup.TwoRobotPlacement`
+    """The chosen opposed placement as :class:`casp_twin.models.setup.SetupPlan`
     (contract 1 of the two-robot plan): the specimen as one cylinder body (moves_with None:
     its stretch is ignored in the collision world), each end inside its jaw as a grip, each
     robot's load in its base frame (the resisting robot: no components, it holds its start
     pose), no fixture, the specimen law along the specimen's axis."""
     from ..engines.timing import LoadComponent
-    from ..models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
+    from ..models.setup import ArmLoad, Body, Grip, SetupPlan
     from .search import _cached_robot
 
     spec = motion.two_robot
@@ -687,7 +688,7 @@ def to_placement(cand: OpposedCandidate, cell, motion):
                         "the specimen's weight is not in the wrenches (below 1e-4 of the load for the bundled example)",
                         "the specimen's stretch is not in the collision world (its start cylinder; an end a jaw pushes toward is shortened by the push)"],
     }
-    return TwoRobotPlacement("opposed", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), (body,),
+    return SetupPlan("opposed", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), (body,),
                              tuple(grips), None, bool(cand.feasible), info, tuple(float(v) for v in a))
 
 

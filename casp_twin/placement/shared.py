@@ -51,8 +51,7 @@ import numpy as np
 from ..errors import InputError
 from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
-from ..models.poses import pose_dict
-from ..models.setup import ArmLoad, Body, Grip, TwoRobotPlacement
+from ..models.setup import _WNAMES, ArmLoad, Body, Grip, RobotPart, SetupPlan, _fin
 from ..models.two_robot import G
 from ..outputs.files import md_escape
 from .split import RobotStatics, SplitBases, adjoint_to, fraction_split, optimal_split
@@ -62,61 +61,6 @@ __all__ = ["RobotPart", "SharedCandidate", "SharedResult", "format_shared", "pat
 
 _SCREEN_CHUNK = 16  # pairs screened in one batched split (the loop below takes them one by one)
 _MAX_WALK = 40  # pairs walked (collision check, then the fine split) after screening, best first
-
-_WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
-
-
-def _fin(v):
-    return float(v) if np.isfinite(v) else None
-
-
-@dataclass(frozen=True)
-class RobotPart:
-    """One robot's part of a shared placement.
-
-    Attributes:
-        robot: the cell's robot name. branch: IK branch label. T_base_start / T_cell_start:
-            (4, 4) TCP at the start in its base frame / the cell frame. Q: (S, 6) joint path
-            [rad]. margins: (S,) its margin for its share at each step. limiting: (S,) joint
-            1..6 that limits it (0: none). w_cell: (S, 6) its wrench at its TCP, cell axes
-            [N, N*m] (for the required load). R_cell_base: (3, 3).
-    """
-
-    robot: str
-    branch: str
-    T_base_start: np.ndarray
-    T_cell_start: np.ndarray
-    Q: np.ndarray
-    margins: np.ndarray
-    limiting: np.ndarray
-    w_cell: np.ndarray
-    R_cell_base: np.ndarray
-
-    @property
-    def q_start(self) -> np.ndarray:
-        return self.Q[0]
-
-    def w_base(self, k: int = 0) -> np.ndarray:
-        return _blockrot(self.R_cell_base.T) @ self.w_cell[k]
-
-    def to_json(self, with_path: bool = True) -> dict:
-        k = int(np.argmin(self.margins))
-        out = {
-            "robot": self.robot,
-            "branch": self.branch,
-            "start_pose": pose_dict(self.T_base_start),
-            "start_pose_cell": pose_dict(self.T_cell_start),
-            "q_start": [float(v) for v in self.Q[0]],
-            "q_start_deg": [math.degrees(float(v)) for v in self.Q[0]],
-            "min_margin": _fin(self.margins[k]),
-            "limiting_joint": int(self.limiting[k]) or None,
-            "wrench_start_cell": {n: float(v) for n, v in zip(_WNAMES, self.w_cell[0], strict=True)},
-            "wrench_start_base": {n: float(v) for n, v in zip(_WNAMES, self.w_base(0), strict=True)},
-            "wrench_units": "N (fx, fy, fz), N*m (ta, tb, tc): what the robot exerts at its TCP",
-        }
-        if with_path:
-            out["q_path"] = [[float(v) for v in q] for q in self.Q]
-        return out
 
 
 @dataclass(frozen=True)
@@ -908,9 +852,9 @@ def _cyl_body(name, p0, p1, r, role, moves_with, gripped_by, note) -> Body:
     return Body(name, "cylinder", (float(r), float(np.linalg.norm(p1 - p0))), T, role, moves_with, tuple(gripped_by), note)
 
 
-def to_placement(cand, cell, motion, result=None) -> TwoRobotPlacement:
+def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     """A shared placement (:class:`casp_twin.placement.shared.SharedCandidate`) as the common
-    :class:`TwoRobotPlacement`. ASSUMPTION (coop.md contract 1): at each grip point the yoke
+    :class:`SetupPlan`. ASSUMPTION (coop.md contract 1): at each grip point the yoke
     carries a grip pin along that robot's tool axis, the specimen's diameter (at most 40 mm),
     from ``PIN_CLEAR`` beyond the jaw's mouth up to the far end of its clamping faces; the yoke
     (an ESTIMATE HEB 120 box) runs between the pins' feet; yoke and pins move with robot_1's TCP
@@ -985,5 +929,5 @@ def to_placement(cand, cell, motion, result=None) -> TwoRobotPlacement:
             "required_wrench_cell": None if result is None or not len(result.required) else [float(v) for v in result.required],
             "message": "" if result is None else result.message}
     fixture = ((fx, fy, f.surface_z + hf / 2), (float(lx), float(ly), float(hf)), float(cand.fixture_yaw))
-    return TwoRobotPlacement("shared", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), tuple(bodies),
+    return SetupPlan("shared", tuple(cand.parts), np.asarray(cand.margin, dtype=float), tau, tuple(loads), tuple(bodies),
                              tuple(grips), fixture, bool(cand.feasible), info, axis)

@@ -172,13 +172,12 @@ class FixtureWorld:
     grip_end: float = 0.0  # how far the specimen's end lies back up the tool axis from the start TCP [m]
 
 
-def fixture_world(cell, robots: dict, motion, cand, margin: float = 0.02, free: bool = False) -> FixtureWorld:
-    """The collision world of placement ``cand`` (a :class:`casp_twin.placement.search.Candidate`)
-    of ``motion`` in ``cell``; ``robots``: placement name -> Robot (the cell's tools).
-    ``free``: also build the world without the jaw-specimen allowance (approach, retreat)."""
-    from ..engines.collision import CollisionWorld
-
-    robot = robots[cand.robot]
+def fixture_geometry(cell, robot, motion, cand) -> dict:
+    """The bodies of a one-robot set-up, cell frame: ``fixture`` (centre (3,), size (3,), yaw
+    [m, rad]), ``specimen`` (bottom (3,) on the fixture top, gripped end (3,), radius [m]),
+    ``grip``: how far the gripped end lies behind the TCP along the tool axis [m], ``jaw``
+    (:class:`JawModel` or None) and ``diameter`` [m]. ``cand``: a
+    :class:`casp_twin.placement.search.Candidate`; ``robot``: its Robot."""
     jaw = JawModel.from_robot(robot)
     f = cell.field
     fx, fy = cand.fixture_point
@@ -199,7 +198,19 @@ def fixture_world(cell, robots: dict, motion, cand, margin: float = 0.02, free: 
     grip = max(0.0, (jaw.face_half_length if jaw is not None else 0.0) - max(0.0, push))
     p_top = [float(v) for v in T_start[:3, 3] - grip * z_tool]
     p_bot = [float(fx), float(fy), f.surface_z + h]
-    specimen = (p_bot, p_top, diam / 2)
+    return {"fixture": fixture, "specimen": (p_bot, p_top, diam / 2), "grip": grip, "jaw": jaw, "diameter": diam}
+
+
+def fixture_world(cell, robots: dict, motion, cand, margin: float = 0.02, free: bool = False) -> FixtureWorld:
+    """The collision world of placement ``cand`` (a :class:`casp_twin.placement.search.Candidate`)
+    of ``motion`` in ``cell``; ``robots``: placement name -> Robot (the cell's tools).
+    ``free``: also build the world without the jaw-specimen allowance (approach, retreat)."""
+    from ..engines.collision import CollisionWorld
+
+    robot = robots[cand.robot]
+    g = fixture_geometry(cell, robot, motion, cand)
+    jaw, fixture, specimen, grip, diam = g["jaw"], g["fixture"], g["specimen"], g["grip"], g["diameter"]
+    p_bot, p_top, _ = specimen
     link = jaw.link if jaw is not None else robot.tool_link
     allowed = f"{cand.robot}/{link}"
     kw = {"fixtures": [fixture], "specimens": [(np.array(p_bot), np.array(p_top), diam / 2)], "margin": margin}
@@ -298,3 +309,78 @@ def path_collision(fw: FixtureWorld, name: str, Q) -> dict | None:
         return {"step": int(k), "pairs": [tuple(p) for p in rep.pairs], "closest": tuple(rep.closest) if rep.closest else None,
                 "distance_m": float(rep.min_distance)}
     return None
+
+
+# --------------------------------------------------------------------------- one robot as a set-up
+
+
+def to_setup_plan(cand, cell, motion, robots: dict):
+    """A one-robot placement (:class:`casp_twin.placement.search.Candidate` with its path) as
+    the :class:`casp_twin.models.setup.SetupPlan` of a set-up with one robot, the form every
+    later stage takes for one robot or several: its part (branch, start pose, joint path,
+    margin, limiting joint and required wrench per step), the bodies of the fixture world
+    (:func:`fixture_world`: the fixture box, the specimen from the fixture top to its gripped
+    end, which the robot's jaw grips), the grip cylinder, the load on the motion time.
+    ``robots``: placement name -> Robot (the cell's tools)."""
+    from ..engines.timing import components_from_motion
+    from ..models.setup import ArmLoad, Body, Grip, RobotPart, SetupPlan
+
+    if not cand.path:
+        raise ValueError("to_setup_plan needs a placement with its load path (Candidate.path)")
+    robot = robots[cand.robot]
+    g = fixture_geometry(cell, robot, motion, cand)
+    (c_f, size_f, yaw), (p_bot, p_top, r) = g["fixture"], g["specimen"]
+    Tf = np.eye(4)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    Tf[:3, :3] = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
+    Tf[:3, 3] = c_f
+    p_bot, p_top = np.asarray(p_bot, dtype=float), np.asarray(p_top, dtype=float)
+    axis = p_top - p_bot
+    Ts = np.eye(4)
+    Ts[:3, :3] = _frame_z(axis)
+    Ts[:3, 3] = (p_bot + p_top) / 2
+    bodies = (
+        Body("fixture_0", "box", tuple(float(v) for v in size_f), Tf, "fixture", None, (),
+             "the motion's fixture: footprint and height from the motion file"),
+        Body("specimen_0", "cylinder", (float(r), float(np.linalg.norm(axis))), Ts, "specimen", None, (cand.robot,),
+             "from the fixture top to its gripped end (the far end of the clamping faces, less what the load "
+             "path pushes the jaw toward it); it stays put (not deformed) in the dry run"),
+    )
+    T_cell = np.asarray(cand.T_cell_start, dtype=float)
+    z = T_cell[:3, 2]
+    jaw = g["jaw"]
+    h = jaw.face_half_length if jaw is not None else 0.0
+    # the section of the specimen inside the clamping faces: from the far end of the faces (or
+    # the fixture top, if nearer) to the gripped end, which the jaw's mouth reaches first
+    depth = min(float(h), float(np.linalg.norm(T_cell[:3, 3] - p_bot)))
+    p0 = T_cell[:3, 3] + depth * z
+    grip = Grip(cand.robot, tuple(float(v) for v in p0), tuple(float(v) for v in p_top), float(r), "specimen_0")
+    R_cb = np.asarray(cell.T_cell_base(cand.robot), dtype=float)[:3, :3]
+    Q = np.stack([np.asarray(s.q, dtype=float) for s in cand.path])
+    margins = np.array([float(s.margin) for s in cand.path])
+    limiting = np.array([int(s.limiting_joint or 0) for s in cand.path])
+    B = np.zeros((6, 6))
+    B[:3, :3] = B[3:, 3:] = R_cb
+    w_cell = np.stack([B @ np.asarray(s.required, dtype=float) for s in cand.path])
+    part = RobotPart(cand.robot, cand.branch, np.asarray(cand.T_base_start, dtype=float), T_cell, Q, margins, limiting,
+                     w_cell, R_cb)
+    load = ArmLoad(cand.robot, tuple(components_from_motion(motion)), None)
+    tau = np.linspace(0.0, float(motion.duration), len(cand.path))
+    law_axis = None
+    lp0 = motion.load_paths[0]
+    if not lp0.rotary:
+        a = R_cb @ (lp0.R_load @ np.asarray(lp0.direction, dtype=float))
+        law_axis = tuple(float(v) for v in a / np.linalg.norm(a))
+    info = {"fixture_point": [float(v) for v in cand.fixture_point], "fixture_yaw_deg": math.degrees(cand.fixture_yaw),
+            "specimen_end_behind_tcp_m": float(g["grip"])}
+    return SetupPlan("single", (part,), margins, tau, (load,), bodies, (grip,), g["fixture"], bool(cand.feasible), info, law_axis)
+
+
+def _frame_z(z) -> np.ndarray:
+    """(3, 3) rotation whose z is along ``z`` (x chosen orthogonal to it, about cell x)."""
+    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
+    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])

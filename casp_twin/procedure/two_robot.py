@@ -5,7 +5,7 @@ The same procedure, safety checks and outputs as the one-robot dry run
 
 1. placement: the mode's search (``shared``: :func:`casp_twin.placement.shared.place_shared`;
    ``opposed`` / ``independent``: their modules), converted to a
-   :class:`casp_twin.models.setup.TwoRobotPlacement` (:func:`to_placement` for shared);
+   :class:`casp_twin.models.setup.SetupPlan` (:func:`to_placement` for shared);
 2. the collision world: the cell, both robots and every :class:`~casp_twin.models.setup.Body`
    of the set-up (fixture, specimen, yoke, grip pins); a robot's jaw may touch the cylinder it
    grips only from the start of its insertion to the end of its departure (open there: the
@@ -40,7 +40,7 @@ import numpy as np
 
 from ..errors import InfeasibleError, InputError, PlanningError
 from ..models.poses import pose_dict
-from ..models.setup import SyncPoint, TwoRobotPlacement
+from ..models.setup import SetupPlan, SyncPoint
 from .grip import _say, insertion_line
 from .options import DryRunOptions
 
@@ -72,7 +72,7 @@ class _Scene:
     """The collision world of one placement and its state: the jaw-grip allowances, the
     absent bodies (a specimen not handed in yet) and the poses of bodies that move with a TCP."""
 
-    def __init__(self, cell, robots, plan: TwoRobotPlacement, margin: float):
+    def __init__(self, cell, robots, plan: SetupPlan, margin: float):
         from ..engines.collision import CollisionWorld
         from ..placement.world import JawModel
 
@@ -216,7 +216,7 @@ def _sync_name(plan, robot: str, what: str) -> str:
     return f"SYNC_R{plan.robots.index(robot) + 1}_{what}"
 
 
-def attempt(cell, motion, robots, plan: TwoRobotPlacement, opt: DryRunOptions, progress, order=None):
+def attempt(cell, motion, robots, plan: SetupPlan, opt: DryRunOptions, progress, order=None):
     """The whole procedure for one placement: a dict of the pieces, or why not (str).
     ``order``: (first, second) robot (default robot_1 first; mode opposed may swap them when
     only robot_1 can insert along its tool axis: robot_2 then takes the specimen by hand)."""

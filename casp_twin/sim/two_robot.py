@@ -1,6 +1,6 @@
 """The physics twin of a two-robot test (docs/simulation.md, section "Two robots").
 
-Both robots of a :class:`casp_twin.models.setup.TwoRobotPlacement` in one PyBullet world
+Both robots of a :class:`casp_twin.models.setup.SetupPlan` in one PyBullet world
 (``DIRECT``, :class:`casp_twin.engines.twin.PhysicsTwin`), each tracking its own dry-run trajectory; both
 trajectories are on one clock (contract 2 of the two-robot plan), so the simulation steps both
 robots in the same physics step. Per robot the control, the checks and the sensor are those of
@@ -212,7 +212,7 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     Args:
         cell: the :class:`casp_twin.models.cell.Cell`. motion: the two-robot testing motion.
         robots: placement name -> :class:`casp_twin.models.robot.Robot` (both robots of ``plan``).
-        plan: the :class:`casp_twin.models.setup.TwoRobotPlacement`.
+        plan: the :class:`casp_twin.models.setup.SetupPlan`.
         trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock.
         out_dir: where ``simulation.csv``, ``force_displacement.png``, ``simulation.json`` go
             (and the report section, appended to ``report.md`` there).
