@@ -184,3 +184,18 @@ def test_long_modules_say_why(mod):
         return
     doc = ast.get_docstring(ast.parse(path.read_text())) or ""
     assert "Size:" in doc, f"{path.relative_to(ROOT)} has {n} lines and no 'Size:' paragraph in its docstring saying why"
+
+
+def test_public_entry_points():
+    """The entry points the README and docs name keep working from the package root and from
+    their stage, and they are the same objects."""
+    import casp_twin
+    from casp_twin.dryrun import run_dryrun
+    from casp_twin.forcemap import build_map, compute_slice
+    from casp_twin.models.robot import Robot
+    from casp_twin.placement import place
+
+    assert casp_twin.run_dryrun is run_dryrun and casp_twin.place is place and casp_twin.Robot is Robot
+    assert casp_twin.build_map is build_map and casp_twin.compute_slice is compute_slice
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        casp_twin.nope  # noqa: B018
