@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from ..errors import InputError, fmt_field
+from .text import refused_text_rule
 
 __all__ = [
     "BUNDLED_CELL",
@@ -199,6 +200,9 @@ def _string(value: Any, ctx: _Ctx, *, identifier: bool = False) -> str:
         )
     if not identifier and not value.strip():
         raise ctx.fail("must be a non-empty string, got ''")
+    rule = refused_text_rule(value)
+    if rule:
+        raise ctx.fail(rule)
     return value
 
 

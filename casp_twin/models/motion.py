@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from .text import refused_text_rule
 
 __all__ = [
     "Criterion",
@@ -301,6 +302,11 @@ def _prescan(value: Any, ctx: _Ctx, depth: int = 0) -> None:
         raise ctx.fail("must be a finite number", value)
     elif isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**15:
         raise ctx.fail("must be a number of reasonable size (|x| <= 1e15)", value)
+    elif isinstance(value, str):
+        # free text may have line breaks and tabs (a YAML block); every other string is a name
+        rule = refused_text_rule(value, allow="\n\t" if ctx.parts and ctx.parts[-1] == "description" else "")
+        if rule:
+            raise ctx.fail(rule)
     elif not isinstance(value, (str, int, float, bool, type(None), dict, list, tuple)):
         raise ctx.fail(f"must be plain YAML data, got a {type(value).__name__}")
 
