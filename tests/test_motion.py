@@ -92,7 +92,7 @@ def test_superimposed_and_rotary_examples():
     assert b.angular_velocity == pytest.approx(math.radians(12) / 60)
     assert a.duration == pytest.approx(150.0) and b.duration == pytest.approx(150.0)
     assert len(b.termination[1]) == 2  # an AND set: torque and time
-    assert b.termination[1][1].value == 180.0  # 3 min
+    assert b.termination[1][1].value == 120.0  # 2 min
     t = load_motion(MOTIONS / "torsion.yaml")
     np.testing.assert_allclose(t.load_paths[0].wrench, [0, 0, 0, 0, 0, 1500])
 
@@ -201,7 +201,8 @@ def test_rotary_path_rules():
     lp = d["load_paths"][0]
     for k in ("velocity", "length", "force_N"):
         lp.pop(k)
-    lp.update(kind="torque", torque_Nm=[0, 0, 100], angular_velocity="2 deg/s", angle="45 deg")
+    lp.update(kind="torque", torque_Nm=[0, 0, 100], angular_velocity="2 deg/s", angle="45 deg",
+              termination=[[{"type": "angle", "value": "45 deg"}]])
     m = Motion.from_dict(d)
     assert m.load_paths[0].rotary and m.load_paths[0].angle == pytest.approx(math.pi / 4)
     lp["angle"] = "800 deg"
@@ -268,3 +269,43 @@ def test_loader_raises_only_input_errors_on_arbitrary_text(tmp_path, text):
         load_motion(p)
     except InputError as e:
         assert "\n" not in str(e)
+
+
+# --------------------------------------------------------------------------- unreachable criteria
+
+
+def _tt():
+    import yaml
+
+    return yaml.safe_load((Path(__file__).resolve().parents[1] / "scenes" / "motions" / "tension_torsion.yaml").read_text())
+
+
+@pytest.mark.parametrize("lp, crit, match", [
+    (1, {"type": "time", "value": "3 min"}, r"load_paths\[1\]\.termination\[0\]\[0\]\.value is after the load path ends \(150 s"),
+    (0, {"type": "distance", "value": "5.1 mm"}, r"beyond the load path's length \(5 mm\)"),
+    (1, {"type": "distance", "value": "1 mm"}, "rotary load path"),
+    (1, {"type": "angle", "value": "31 deg"}, r"beyond the load path's angle \(30 deg\)"),
+    (0, {"type": "angle", "value": "1 deg"}, "linear load path"),
+    (0, {"type": "force", "value": "0 kN", "component": "fz"}, "must not be 0"),
+    (1, {"type": "torque", "value": "0 N*m"}, "must not be 0"),
+])
+def test_unreachable_criterion_refused(lp, crit, match):
+    """A criterion that can never fire (or fires at t = 0) is refused when the file is read: the
+    tension-torsion example's time criterion of 3 min with a 150 s torsion path was one."""
+    d = _tt()
+    d["load_paths"][lp]["termination"] = [[crit]]
+    with pytest.raises(InputError, match=match):
+        Motion.from_dict(d, "tt.yaml")
+
+
+@pytest.mark.parametrize("lp, crit", [
+    (1, {"type": "time", "value": "150 s"}),   # the path's own duration: fires at its end
+    (0, {"type": "distance", "value": "5 mm"}),
+    (1, {"type": "angle", "value": "30 deg"}),
+    (0, {"type": "force", "value": "-1 kN", "component": "fz"}),
+])
+def test_criteria_at_the_end_of_the_path_pass(lp, crit):
+    d = _tt()
+    d["load_paths"][lp]["termination"] = [[crit]]
+    m = Motion.from_dict(d, "tt.yaml")
+    assert m.load_paths[lp].termination[0][0].type == crit["type"]

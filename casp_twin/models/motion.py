@@ -410,6 +410,34 @@ def _parse_criterion(d: dict, ctx: _Ctx) -> Criterion:
     return Criterion(t, val, comp)
 
 
+def _check_reachable(sets, d: dict, ctx: _Ctx, duration: float, length: float | None, angle: float | None) -> None:
+    """Refuse a criterion that can never fire (its set could then never end the test, and a
+    set the lab relies on would silently do nothing) or that fires at once: a time after the
+    load path ends, a distance beyond its length or on a rotary path, an angle beyond its
+    angle or on a linear path, a force or torque of 0 (``|F| >= 0`` holds at the start)."""
+    for i, crit in enumerate(sets):
+        for j, c in enumerate(crit):
+            cc = ctx / "termination" / i / j / "value"
+            raw = d["termination"][i][j].get("value")
+            if c.type == "time" and c.value > duration * (1 + 1e-9):
+                raise cc.fail(f"is after the load path ends ({duration:g} s = its length over its speed): this criterion "
+                              "can never fire; give a time within the path or lengthen the path", raw)
+            if c.type == "distance":
+                if length is None:
+                    raise cc.fail("belongs to a distance criterion of a rotary load path, whose TCP turns in place: it can "
+                                  "never fire; use an angle criterion", raw)
+                if c.value > length * (1 + 1e-6):
+                    raise cc.fail(f"is beyond the load path's length ({1000 * length:g} mm): this criterion can never fire", raw)
+            if c.type == "angle":
+                if angle is None:
+                    raise cc.fail("belongs to an angle criterion of a linear load path, which does not turn: it can never "
+                                  "fire; use a distance criterion", raw)
+                if c.value > angle * (1 + 1e-6):
+                    raise cc.fail(f"is beyond the load path's angle ({math.degrees(angle):g} deg): this criterion can never fire", raw)
+            if c.type in ("force", "torque") and c.value == 0:
+                raise cc.fail(f"must not be 0: a {c.type} of at least 0 holds at the start, so the test would end at once", raw)
+
+
 def _parse_load_path(d: dict, ctx: _Ctx) -> LoadPath:
     kind = d["kind"]
     force = _vec(d["force_N"], ctx / "force_N", MAX_FORCE_N, " N") if "force_N" in d else None
@@ -479,6 +507,7 @@ def _parse_load_path(d: dict, ctx: _Ctx) -> LoadPath:
         if len(s) > MAX_CRITERIA:
             raise (ctx / "termination" / i).fail(f"must have at most {MAX_CRITERIA} criteria", len(s))
         sets.append(tuple(_parse_criterion(c, ctx / "termination" / i / j) for j, c in enumerate(s)))
+    _check_reachable(sets, d, ctx, length / vel if linear else angle / omega, length, angle)
     return LoadPath(
         kind=kind,
         wrench=np.concatenate([f, t]),

@@ -34,4 +34,4 @@ load_paths:
     termination:
       - - {type: angle, value: 30 deg}
       - - {type: torque, component: tc, value: 900 N*m}
-        - {type: time, value: 3 min}
+        - {type: time, value: 2 min}   # with the torque above: 900 N*m still held after 2 of the path's 2.5 min (a criterion after the path's end is refused: it could never fire)
