@@ -465,10 +465,16 @@ def _place_two_robot(args, cell, motion) -> int:
     return 0 if res.feasible else 1
 
 
+#: a query pose beyond these cannot be in any map (the robots reach about 3 m; angles wrap)
+MAX_QUERY_M, MAX_QUERY_DEG = 100.0, 720.0
+
+
 def _is_map_file(src: str) -> bool:
     """A force map: an SQLite file (by its header) or a .sqlite/.sqlite3/.db name."""
     if src.lower().endswith((".sqlite", ".sqlite3", ".db")):
         return True
+    if not Path(src).is_file():  # a FIFO or device would block or never end: not opened here
+        return False
     try:
         with open(src, "rb") as fh:
             return fh.read(16) == b"SQLite format 3\x00"
@@ -601,11 +607,16 @@ def cmd_map_query(args) -> int:
     modes = [m for m in ("pose", "z_range", "q") if getattr(args, m) is not None]
     if len(modes) != 1:
         raise InputError("map query: give exactly one of --pose X,Y,Z,A,B,C, --z-range LO,HI (with --abc) and --q Q1,...,Q6")
+    _in_range("--abc-tol", args.abc_tol, 0.0, 180.0, " deg")
+    _in_range("--q-tol", args.q_tol, 0.0, math.pi, " rad")
     with ForceMap.open(args.map) as fm:
         part = _coverage_json(args.map, _map_coverage(fm))
         part.pop("path")
         if args.pose is not None:
             v = parse_numbers(args.pose, 6, "--pose", " (X,Y,Z [m], A,B,C [deg])")
+            for i, (lim, unit) in enumerate([(MAX_QUERY_M, "m")] * 3 + [(MAX_QUERY_DEG, "deg")] * 3):
+                if not abs(v[i]) <= lim:
+                    raise InputError(f"--pose: {'XYZABC'[i]} = {v[i]:g} {unit} is outside what a map can hold (|{'XYZABC'[i]}| <= {lim:g} {unit})")
             xyz, abc, dist, rows = fm.nearest(v[:3], v[3:])
             _, _, ang = fm.nearest_orientation(v[3:])
             out = {

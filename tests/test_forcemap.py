@@ -533,6 +533,27 @@ def test_resume_with_another_spec_or_robot_is_refused(tmp_path, small_map, titan
         build_map(same, out, robot=titan.with_tool(payload=Payload(10.0)))
 
 
+def test_fifo_is_refused_not_waited_on(tmp_path, capsys):
+    """issue 18: `casp map heatmap FIFO` blocked forever; `map query FIFO` said "no such file"."""
+    import threading
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    done = []
+
+    def run(argv):
+        done.append((main(argv), capsys.readouterr().err))
+
+    for argv, msg in ((["map", "query", str(fifo), "--pose", "0,0,1.3,-90,0,180"], "not a regular file"),
+                      (["map", "heatmap", str(fifo), "--out", str(tmp_path / "h.png")], "not a regular file")):
+        t = threading.Thread(target=run, args=(argv,), daemon=True)
+        t.start()
+        t.join(20)
+        assert not t.is_alive(), f"{argv} blocked on the FIFO"
+        rc, err = done.pop()
+        assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_cli_errors(tmp_path, small_map, capsys):
     _, out, _ = small_map
     cases = [
@@ -546,6 +567,12 @@ def test_cli_errors(tmp_path, small_map, capsys):
         (["map", "heatmap", str(out), "--out", "x.png"], "choose one with --z"),
         (["map", "build", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "n.sqlite")], "not found"),
         (["map", "build", str(WORKSPACE), "--out", str(tmp_path / "n.sqlite"), "--workers", "0"], "--workers"),
+        # issue 18: these answered "0 configurations" (exit 0) or crashed (IndexError, exit 3)
+        (["map", "query", str(out), "--z-range", "1,2", "--abc", "0,0,0", "--abc-tol", "nan"], "--abc-tol must be in [0, 180] deg"),
+        (["map", "query", str(out), "--z-range", "1,2", "--abc", "0,0,0", "--abc-tol", "-1"], "--abc-tol must be in [0, 180] deg"),
+        (["map", "query", str(out), "--q", "0,0,0,0,0,0", "--q-tol", "inf"], "--q-tol must be in"),
+        (["map", "query", str(out), "--pose", "1e155,0,1.3,-90,0,180"], "outside what a map can hold"),
+        (["map", "query", str(out), "--pose", "0,0,1.3,-90,0,1e9"], "outside what a map can hold"),
     ]
     for argv, msg in cases:
         rc = main(argv)

@@ -385,8 +385,10 @@ class ForceMap:
         p = Path(path)
         if p.is_dir():
             raise InputError(f"{path}: is a directory, not a force map file")
-        if not p.is_file():
+        if not p.exists():
             raise InputError(f"{path}: no such force map file")
+        if not p.is_file():
+            raise InputError(f"{path}: not a regular file (a FIFO, device or socket), not a force map file")
         uri = f"file:{pathname2url(str(p.resolve()))}?mode=ro"
         try:
             try:
