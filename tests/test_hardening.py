@@ -298,6 +298,18 @@ def test_billion_laughs_refused(tmp_path):
     assert read_yaml_file(f, "cell file") == {"a": [1, 2], "b": [1, 2]}
 
 
+def test_a_long_plain_list_is_not_called_an_alias_bomb(tmp_path):
+    """issue 18: a plain 100,001-value list was refused as "nested aliases": the bound holds,
+    the reason says what it is."""
+    from casp_twin.models.cell import read_yaml_file
+
+    f = tmp_path / "big.yaml"
+    f.write_text("points: [" + ",".join(["1"] * 100_001) + "]\n")
+    with pytest.raises(InputError, match="has more than 100000 values") as e:
+        read_yaml_file(f, "motion file")
+    assert "alias" not in str(e.value)
+
+
 def test_cell_bounds_at_parse_time(tmp_path):
     """Before: field length 1e300 loaded and ended in a numpy traceback in placement."""
     from casp_twin.models.cell import load_cell

@@ -709,16 +709,19 @@ def _yaml_kind(data: Any) -> str:
 MAX_YAML_NODES = 100_000
 
 
-def _expanded_size(root: yaml.Node, limit: int) -> int:
+def _expanded_size(root: yaml.Node, limit: int, shared: list | None = None) -> int:
     """Number of nodes of the YAML graph with every alias expanded (shared nodes counted
     each time they are used), or ``limit + 1`` as soon as it passes ``limit``; -1 for a
-    recursive alias. Linear in the number of distinct nodes."""
+    recursive alias. Linear in the number of distinct nodes. ``shared`` (a list): set to
+    ``[True]`` when some node is used more than once (an alias ``*name``)."""
     memo: dict[int, int] = {}
     busy: set[int] = set()
 
     def size(n) -> int:
         k = id(n)
         if k in memo:
+            if shared is not None:
+                shared[:] = [True]
             return memo[k]
         if k in busy:
             return -1
@@ -749,13 +752,19 @@ class _StrictLoader(yaml.SafeLoader):
     def get_single_node(self):
         node = super().get_single_node()
         if node is not None:
-            n = _expanded_size(node, MAX_YAML_NODES)
+            shared: list = []
+            n = _expanded_size(node, MAX_YAML_NODES, shared)
             if n < 0:
                 raise yaml.composer.ComposerError(None, None, "a recursive alias (*name inside its own &name)", node.start_mark)
-            if n > MAX_YAML_NODES:
+            if n > MAX_YAML_NODES and shared:
                 raise yaml.composer.ComposerError(
                     None, None, f"expands to more than {MAX_YAML_NODES} nodes (nested aliases *name); write the values out",
                     node.start_mark,
+                )
+            if n > MAX_YAML_NODES:
+                raise yaml.composer.ComposerError(
+                    None, None, f"has more than {MAX_YAML_NODES} values (casp's documented bound for a YAML file; no cell, "
+                    "motion or spec needs that many)", node.start_mark,
                 )
         return node
 
