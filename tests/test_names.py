@@ -82,3 +82,18 @@ def test_cell_name_with_a_line_break_refused(field, tmp_path):
     with pytest.raises(InputError, match="U\\+000D \\(CARRIAGE RETURN\\)") as e:
         load_cell(p)
     assert "\n" not in str(e.value) and "HALT" not in str(e.value)
+
+
+@pytest.mark.parametrize("typo, hint", [("steeel", "did you mean 'steel'"), ("Aluminum", None), ("titanium", "")])
+def test_material_name_must_be_known_for_a_simulated_specimen(typo, hint):
+    """issue 18: a mistyped material name ran with no specimen force and reported
+    'Simulation: OK'. A specimen with length and diameter (the simulation stretches it) must
+    name a bundled material or give a material block; the parser says which names exist."""
+    d = _motion()
+    d["specimen"]["material"] = typo
+    if hint is None:  # a bundled alias, any case
+        assert Motion.from_dict(d, "m.yaml").specimen.law is not None
+        return
+    with pytest.raises(InputError, match="names no bundled material") as e:
+        Motion.from_dict(d, "m.yaml")
+    assert hint in str(e.value) and "aluminium" in str(e.value)

@@ -576,6 +576,18 @@ def _parse(data: Any, source: str | None) -> Motion:
         mat = sp.get("material", "")
         law = parse_material(mat or None, source or "motion", "specimen.material")
         name = mat if isinstance(mat, str) else (law.name if law is not None else "")
+        if isinstance(mat, str) and mat.strip() and law is None and sp.get("length_m") is not None and sp.get("diameter_m") is not None:
+            # a specimen the simulation would stretch, named by a material it does not know:
+            # without its law the simulated test has no specimen force (a typo must not pass)
+            import difflib
+
+            from .material import ALIASES
+
+            near = difflib.get_close_matches(mat.strip().lower(), list(ALIASES), n=1, cutoff=0.6)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise (root / "specimen" / "material").fail(
+                f"names no bundled material ({', '.join(sorted(ALIASES))}): give one of them or a material block with its "
+                f"law (docs/simulation.md){hint}", mat)
         specimen = Specimen(_num(sp, "length_m", root), _num(sp, "diameter_m", root), name, law)
     paths = tuple(_parse_load_path(lp, root / "load_paths" / i) for i, lp in enumerate(data["load_paths"]))
     from dataclasses import replace
