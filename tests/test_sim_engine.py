@@ -46,7 +46,7 @@ def _motion(termination=None, table=((0, 0), (10, 20)), velocity="60 mm/min", le
                      "material": {"force_elongation": {"elongation_unit": "mm", "force_unit": "kN", "points": [list(p) for p in table]}}},
         "load_paths": [{"kind": "force", "orientation_abc_deg": [-90, 0, 180], "force_N": [0, 0, -20000],
                         "velocity": velocity, "length": length, "direction": [0, 0, -1],
-                        "termination": termination or [[{"type": "distance", "value": "100 mm"}]]}],
+                        "termination": termination or [[{"type": "distance", "value": length}]]}],
     }, "spring.yaml")
 
 
