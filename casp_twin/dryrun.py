@@ -592,15 +592,16 @@ def _run_two_robot(cell, motion, out: Path, opt: DryRunOptions, progress, t_all)
 
 
 def _exports(out, cell, motion, robots, plan, trajs, sync, opt, att) -> dict:
-    from .outputs.two_robot import write_two_robot_exports
+    from .outputs.export import write_exports
 
-    files = write_two_robot_exports(out, cell, motion, robots, plan, trajs, sync, opt,
-                                    clearance=att["ptp_clearance"] or None, preview=not opt.simulate)
+    meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner}
+    files = write_exports(out, cell, motion, robots, plan, trajs, sync, opt, meta=meta,
+                          clearance=att["ptp_clearance"] or None, preview=not opt.simulate)
     return {k: Path(v) for k, v in files.items()}
 
 
 def _preview(out, cell, motion, robots, plan, trajs, opt, force_timeline) -> Path:
-    from .outputs.two_robot import write_two_robot_preview
+    from .outputs.preview import write_preview
 
-    return write_two_robot_preview(out / "preview.html", cell, robots, plan, trajs, f"casp-twin two-robot dry run: {motion.name}",
-                                   float(opt.load_preview_s), force_timeline)
+    return write_preview(out / "preview.html", cell, robots, plan, trajs, f"casp-twin two-robot dry run: {motion.name}",
+                         float(opt.load_preview_s), force_timeline)

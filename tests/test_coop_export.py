@@ -1,4 +1,4 @@
-"""Two-robot exports (casp_twin.outputs.two_robot) of a real two-robot procedure: the shared 60 kN pull
+"""Two-robot exports (casp_twin.outputs.export.write_exports) of a real two-robot procedure: the shared 60 kN pull
 (scenes/motions/tensile_60kN_shared.yaml) placed by casp_twin.placement.shared.place_shared, converted
 to a SetupPlan by a small builder here (the dry run's own adapter is coopdry's), timed by
 casp_twin.engines.timing (joint paths home -> pre-position, the insertion, the jaw dwell, a 0.5 mm piece of
@@ -38,8 +38,7 @@ from casp_twin.models.cell import load_cell
 from casp_twin.models.motion import load_motion
 from casp_twin.models.robot import robot_for_placement
 from casp_twin.models.setup import ArmLoad, Body, Grip, SetupPlan, SyncPoint
-from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv
-from casp_twin.outputs.two_robot import write_two_robot_exports
+from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv, write_exports
 from casp_twin.placement.shared import place_shared
 
 REPO = Path(__file__).resolve().parents[1]
@@ -157,13 +156,14 @@ def case(tmp_path_factory):
             SyncPoint("SYNC_R2_CLEAR", t_d, (r1,), "robot_2 has released and retreated; robot_1 may release")]
     opt = DryRunOptions(simulate=False)
     out = tmp_path_factory.mktemp("coop_export")
-    files = write_two_robot_exports(out, cell, motion, robots, plan, {r1: tr1, r2: tr2}, sync, opt)
+    meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner}
+    files = write_exports(out, cell, motion, robots, plan, {r1: tr1, r2: tr2}, sync, opt, meta=meta)
     return {"cell": cell, "motion": motion, "plan": plan, "robots": robots, "trajs": {r1: tr1, r2: tr2}, "sync": sync,
             "files": files, "out": out, "opt": opt, "t": (t_a, t_b, t_c, t_d, t_e)}
 
 
 def test_files_written(case):
-    from casp_twin.outputs.two_robot import export_names
+    from casp_twin.outputs.export import export_names
 
     names = {"trajectory_robot_1.csv", "trajectory_robot_1.json", "trajectory_robot_2.csv", "trajectory_robot_2.json",
              "casp_dryrun_robot_1.src", "casp_dryrun_robot_1.dat", "casp_dryrun_robot_2.src", "casp_dryrun_robot_2.dat",
@@ -356,7 +356,7 @@ def test_krl_both_programs_sync_deadlock_free(case):
 
 
 def test_krl_sync_errors(case):
-    from casp_twin.outputs.two_robot import krl_programs
+    from casp_twin.outputs.krl import krl_programs
 
     r1, r2 = case["plan"].robots
     args = (case["cell"], case["motion"], case["robots"], case["plan"], case["trajs"])
@@ -436,10 +436,10 @@ def test_preview_animates_both_robots(case):
 
 
 def test_setup_sheet_numbers(case):
-    from casp_twin.outputs.two_robot import sheet_numbers_two
+    from casp_twin.outputs.setup_sheet import set_up_sheet_numbers
 
     cell, plan = case["cell"], case["plan"]
-    n = sheet_numbers_two(cell, case["motion"], plan, case["sync"])
+    n = set_up_sheet_numbers(cell, case["motion"], plan, case["sync"])
     for r, part in zip(n["robots"], plan.parts, strict=True):
         assert r["q_start_deg"] == pytest.approx(np.degrees(part.Q[0]).tolist())
         assert r["start_cell_mm"][2] == pytest.approx(1300.0)
@@ -462,7 +462,7 @@ def test_krl_resisting_robot_and_pivot_load(case):
     from casp_twin.engines.timing import TimedPhase
     from casp_twin.models.poses import abc_to_matrix
     from casp_twin.outputs.export import render_krl
-    from casp_twin.outputs.two_robot import _pivot_load, krl_programs
+    from casp_twin.outputs.krl import _pivot_load, krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -520,7 +520,7 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     load ends) and then stands still until SYNC_LOAD_END, like a wait."""
     from casp_twin.engines.timing import TimedPhase
     from casp_twin.outputs.export import render_krl
-    from casp_twin.outputs.two_robot import krl_programs
+    from casp_twin.outputs.krl import krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots

@@ -21,6 +21,10 @@ Every file casp-twin writes goes through this module:
   only the files of the run's own list are replaced. An exclusive lock (``flock`` on the
   directory) keeps two runs out of one directory at the same time: the second fails at once
   naming the process that holds it.
+* :func:`robot_role` / :func:`robot_file`: the names of per-robot files: a set-up of one robot
+  writes ``STEM.EXT`` (``trajectory.csv``, ``casp_dryrun.src``), a set-up of several
+  ``STEM_robot_1.EXT``, ``STEM_robot_2.EXT``, ... (the robot's place in the set-up, not its
+  name in the cell).
 """
 
 from __future__ import annotations
@@ -51,6 +55,8 @@ __all__ = [
     "check_output_file",
     "dumps_strict",
     "md_escape",
+    "robot_file",
+    "robot_role",
     "strict_json",
 ]
 
@@ -60,6 +66,17 @@ IMAGE_EXTENSIONS = (".png", ".pdf", ".svg")
 _TMP_TAG = ".casp-tmp-"
 _FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 _MAX_SHOW = 80
+
+
+def robot_role(i: int) -> str:
+    """The role of the ``i``-th robot (0-based) of a set-up: ``robot_1``, ``robot_2``, ..."""
+    return f"robot_{i + 1}"
+
+
+def robot_file(stem: str, n_robots: int, i: int, ext: str = "") -> str:
+    """The file name of the ``i``-th of ``n_robots`` robots: ``STEM + EXT`` for one robot,
+    ``STEM_robot_K + EXT`` for several (module doc)."""
+    return f"{stem}{ext}" if n_robots == 1 else f"{stem}_{robot_role(i)}{ext}"
 
 
 class OutputError(InputError):

@@ -10,6 +10,11 @@ direction. Right, the numbers: test name and date, the robot and its start pose 
 base frame, mm and deg) and configuration (A1..A6 in deg, IK branch), the fixture, the
 specimen, the load path and the termination criteria.
 
+A set-up of several robots (:func:`write_setup_sheet` with a :class:`casp_twin.models.setup.SetupPlan`
+of two robots) gets the same page for every robot: the field with every base, start TCP and force
+direction, the fixture or "no fixture: specimen between the grippers", the bodies, a side view,
+and each robot's numbers, the load, the termination criteria and the sync list.
+
 Slot numbers: a position ``x`` [m] is slot ``1 + (x - offset) / pitch``; a whole number is on
 a slot line, ``8.5`` is halfway between slots 8 and 9.
 """
@@ -23,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..models.setup import SetupPlan
+from .files import robot_role
 
 A4_LANDSCAPE_IN = (11.69, 8.27)
 _WORK = "#d9480f"  # the robot that runs the test
@@ -145,10 +152,22 @@ def _load_text(motion) -> list[str]:
 
 def _criteria_text(motion) -> list[str]:
     try:
-        from .export import monitoring_lines
+        from .krl import monitoring_lines
     except ImportError:  # pragma: no cover
         return []
     return [ln for ln in monitoring_lines(motion) if ln.startswith("  - ")]
+
+
+class _OneRobot:
+    """A set-up of one robot seen as the placement the one-robot page reads (``robot``,
+    ``T_cell_start``, ``T_base_start``, ``q_start``, ``branch``, ``fixture_point``, ``fixture_yaw``)."""
+
+    def __init__(self, plan: SetupPlan):
+        part = plan.parts[0]
+        self.robot, self.branch, self.q_start = part.robot, part.branch, part.q_start
+        self.T_cell_start, self.T_base_start = part.T_cell_start, part.T_base_start
+        self.fixture_point = tuple(plan.info["fixture_point"])
+        self.fixture_yaw = float(plan.fixture[2])
 
 
 def write_setup_sheet(
@@ -160,14 +179,19 @@ def write_setup_sheet(
     date: str | None = None,
     program: str | None = None,
     dpi: int = 150,
+    sync=(),
+    programs=None,
 ) -> dict:
     """Write ``setup.png`` and ``setup.pdf`` into ``out_dir``.
 
     Args:
         cell: the :class:`casp_twin.models.cell.Cell`.
-        cand: the placement (:class:`casp_twin.placement.search.Candidate`: ``robot``,
-            ``T_cell_start``, ``T_base_start``, ``q_start``, ``branch``, ``fixture_point``,
-            ``fixture_yaw``).
+        cand: the set-up (:class:`casp_twin.models.setup.SetupPlan`; several robots: the set-up
+            page, module doc) or a one-robot placement (:class:`casp_twin.placement.search.Candidate`:
+            ``robot``, ``T_cell_start``, ``T_base_start``, ``q_start``, ``branch``,
+            ``fixture_point``, ``fixture_yaw``).
+        sync: several robots: the sync points to list. programs: the KRL program names to
+            print (default: ``program``).
         motion: the :class:`casp_twin.models.motion.Motion`.
         test_name: the test's name (default: the motion's name). date: ISO date (default:
             today, UTC). program: the KRL program name to print.
@@ -183,6 +207,11 @@ def write_setup_sheet(
 
     if cand is None:
         raise InputError("set-up sheet: no placement to draw")
+    if isinstance(cand, SetupPlan):
+        if len(cand.parts) > 1:
+            return _write_set_up_sheet(out_dir, cell, motion, cand, sync, programs, test_name, date, dpi)
+        program = program or (programs[0] if programs else None)
+        cand = _OneRobot(cand)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n = sheet_numbers(cell, cand, motion)
@@ -382,3 +411,245 @@ def write_setup_sheet(
     finally:
         plt.close(fig)
     return {"setup.png": png, "setup.pdf": pdf, "numbers": n}
+
+
+# --------------------------------------------------------------------------- several robots
+def set_up_sheet_numbers(cell, motion, plan: SetupPlan, sync) -> dict:
+    """The numbers the two-robot set-up sheet prints (JSON-ready)."""
+    f = cell.field
+    out = {"mode": plan.mode, "robots": [], "fixture": None, "sync": [], "min_margin": plan.min_margin}
+    for i, part in enumerate(plan.parts):
+        role = robot_role(i)
+        T_c, T_b = np.asarray(part.T_cell_start, dtype=float), np.asarray(part.T_base_start, dtype=float)
+        k = int(np.argmin(part.margins))
+        out["robots"].append({
+            "role": role, "robot": part.robot, "branch": part.branch,
+            "base_cell_m": [float(v) for v in cell.T_cell_base(part.robot)[:3, 3]],
+            "start_cell_mm": [1000 * float(v) for v in T_c[:3, 3]], "start_cell_abc_deg": _abc(T_c),
+            "start_base_mm": [1000 * float(v) for v in T_b[:3, 3]], "start_base_abc_deg": _abc(T_b),
+            "q_start_deg": _deg(part.Q[0]), "min_margin": float(part.margins[k]), "min_margin_step": k,
+            "limiting_joint": int(part.limiting[k]) or None,
+            "force_start_cell_N": [float(v) for v in part.w_cell[0][:3]],
+            "torque_start_cell_Nm": [float(v) for v in part.w_cell[0][3:]],
+        })
+    if plan.fixture is not None:
+        c, size, yaw = plan.fixture
+        cx, cy = float(c[0]), float(c[1])
+        out["fixture"] = {
+            "center_cell_m": [float(v) for v in c], "size_m": [float(v) for v in size], "yaw_deg": math.degrees(float(yaw)),
+            "from_edges_mm": {"x0": 1000 * cx, "x_far": 1000 * (f.length - cx), "y0": 1000 * cy, "y_far": 1000 * (f.width - cy)},
+            "slots": [slot_number(cx, f.slot_offset[0], f.slot_pitch[0]), slot_number(cy, f.slot_offset[1], f.slot_pitch[1])],
+            "corners_cell_m": f.footprint_corners((cx, cy), (float(size[0]) / 2, float(size[1]) / 2), float(yaw)).tolist(),
+        }
+    out["sync"] = [{"name": s.name, "t_s": float(s.t), "waits": list(s.waits), "text": s.text} for s in sync]
+    out["bodies"] = [{"name": b.name, "role": b.role, "kind": b.kind, "center_cell_m": [float(v) for v in np.asarray(b.T_cell)[:3, 3]],
+                      "moves_with": b.moves_with, "gripped_by": list(b.gripped_by)} for b in plan.bodies]
+    return out
+
+
+def _side_view(ex, f, n, plan, cols) -> None:
+    """Elevation looking along +y (cell x across, z up, to scale): the field surface, the fixture,
+    the bodies (boxes as their x-z outline, cylinders as their axis), both start TCPs with the
+    height above the field and each robot's force direction."""
+    from matplotlib.patches import Rectangle
+
+    ex.axhline(f.surface_z, color="black", lw=1.5)
+    xs, zs = [], [f.surface_z]
+    for b in plan.bodies:
+        T = np.asarray(b.T_cell, dtype=float)
+        c = T[:3, 3]
+        if b.kind == "box":
+            # the box's extent along cell x and z (its corners projected)
+            sx, sy, sz = (float(v) / 2 for v in b.params)
+            corners = np.array([[i * sx, j * sy, k * sz] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) @ T[:3, :3].T + c
+            lo, hi = corners.min(axis=0), corners.max(axis=0)
+            col = "#1c5fb8" if b.role == "fixture" else "#868e96"
+            ex.add_patch(Rectangle((lo[0], lo[2]), hi[0] - lo[0], hi[2] - lo[2], facecolor=col, alpha=0.35, edgecolor=col))
+            xs += [lo[0], hi[0]]
+            zs += [lo[2], hi[2]]
+        else:
+            r, L = (float(v) for v in b.params)
+            a = T[:3, 2] * L / 2
+            ex.plot([c[0] - a[0], c[0] + a[0]], [c[2] - a[2], c[2] + a[2]], color="#444" if b.role == "specimen" else "#495057",
+                    lw=max(1.5, 2 * 72 * r / 2), solid_capstyle="butt")
+            xs += [c[0]]
+            zs += [c[2] - abs(a[2]), c[2] + abs(a[2])]
+    for r in n["robots"]:
+        st = np.asarray(r["start_cell_mm"]) / 1000.0
+        fv = np.asarray(r["force_start_cell_N"])
+        fn = float(np.linalg.norm(fv))
+        col = cols[r["role"]]
+        ex.plot(st[0], st[2], marker="o", color=col, ms=6, zorder=5)
+        if fn > 0:
+            d = fv / fn * 0.3
+            ex.annotate("", xy=(st[0] + d[0], st[2] + d[2]), xytext=(st[0], st[2]),
+                        arrowprops={"arrowstyle": "-|>", "color": "#2b8a3e", "lw": 2}, zorder=6)
+        ex.text(st[0] + 0.05, st[2] - 0.05, f"{r['role']} TCP {1000 * (st[2] - f.surface_z):.0f} mm\nabove the field",
+                fontsize=6.5, color=col, va="top")
+        xs.append(st[0])
+        zs.append(st[2] + 0.35)
+    if n["fixture"] is not None:
+        fx = n["fixture"]
+        top = fx["center_cell_m"][2] + fx["size_m"][2] / 2
+        ex.text(fx["center_cell_m"][0] + 0.12, f.surface_z + 0.05, f"fixture top {1000 * (top - f.surface_z):.0f} mm",
+                fontsize=6.5, color="#1c5fb8")
+    ex.set_xlim(min(xs) - 0.6, max(xs) + 0.6)
+    ex.set_ylim(f.surface_z - 0.05, max(zs) + 0.05)
+    ex.set_aspect("equal")
+    ex.set_title("side view looking along +y (cell x, z; to scale); green: each robot's force", fontsize=8)
+    ex.tick_params(labelsize=6)
+
+
+def _write_set_up_sheet(out_dir, cell, motion, plan, sync, programs=None,
+                        test_name: str | None = None, date: str | None = None, dpi: int = 150) -> dict:
+    """``setup.png`` and ``setup.pdf`` for a two-robot test: the field from above to scale with
+    both bases, both start TCPs and force directions, the fixture (position from the field edges
+    and in slot numbers) or "no fixture: specimen between the grippers", the bodies; and the
+    numbers of both robots (start pose cell/base, A1..A6, branch, minimum margin, wrench), the
+    fixture, the load, the termination criteria and the sync list. Returns
+    ``{"setup.png", "setup.pdf", "numbers"}``."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon, Rectangle
+    from matplotlib.text import Text
+
+    from .files import atomic_path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n = set_up_sheet_numbers(cell, motion, plan, sync)
+    f = cell.field
+    name = test_name or motion.name
+    date = date or _dt.datetime.now(_dt.timezone.utc).date().isoformat()
+    cols = {"robot_1": "#d9480f", "robot_2": "#a61e4d"}
+    fig = plt.figure(figsize=A4_LANDSCAPE_IN)
+    fig.text(0.03, 0.955, f"CASP set-up sheet (two robots): {name}", fontsize=15, weight="bold")
+    progs = "   KRL " + ", ".join(programs) if programs else ""
+    fig.text(0.03, 0.925, f"cell {cell.name}   date {date}   mode {plan.mode}: both robots run the test{progs}", fontsize=10)
+    fig.text(0.97, 0.955, "from a casp-twin dry run: check on site before clamping", fontsize=8, ha="right", color="#a00")
+
+    ax = fig.add_axes([0.035, 0.05, 0.58, 0.56])
+    bases = [r["base_cell_m"] for r in n["robots"]]
+    xs = [0.0, f.length] + [b[0] for b in bases]
+    ys = [0.0, f.width] + [b[1] for b in bases]
+    ax.set_xlim(min(xs) - 0.45, max(xs) + 0.45)
+    ax.set_ylim(min(ys) - 0.6, max(ys) + 0.45)
+    ax.set_aspect("equal")
+    ax.add_patch(Rectangle((0, 0), f.length, f.width, facecolor="#eef0f3", edgecolor="black", lw=1.2, zorder=0))
+    nx, ny = f.slot_counts
+    for k, x in enumerate(f.slot_offset[0] + f.slot_pitch[0] * np.arange(nx)):
+        ax.plot([x, x], [0, f.width], color="#9aa3ad", lw=0.5, zorder=1)
+        ax.text(x, f.width + 0.04, str(k + 1), ha="center", va="bottom", fontsize=5.5, color="#333")
+    for k, y in enumerate(f.slot_offset[1] + f.slot_pitch[1] * np.arange(ny)):
+        ax.plot([0, f.length], [y, y], color="#9aa3ad", lw=0.5, zorder=1)
+        ax.text(-0.04, y, str(k + 1), ha="right", va="center", fontsize=5.5, color="#333")
+    ax.text(f.length / 2, f.width + 0.17, f"x slots 1..{nx} (pitch {1000 * f.slot_pitch[0]:g} mm, slot 1 at "
+            f"{1000 * f.slot_offset[0]:g} mm)", ha="center", fontsize=7)
+    for pl in cell.robots:  # a parked third robot, if any
+        if pl.name not in plan.robots:
+            b = cell.T_cell_base(pl.name)[:3, 3]
+            ax.plot(b[0], b[1], marker="o", ms=10, mfc="white", mec="#555", mew=2)
+            ax.text(b[0] + 0.12, b[1] - 0.22, f"{pl.name}: parked", fontsize=7, color="#555", va="top")
+    for r in n["robots"]:
+        col = cols[r["role"]]
+        b = r["base_cell_m"]
+        ax.plot(b[0], b[1], marker="o", ms=14, mfc="white", mec=col, mew=2.5, zorder=5)
+        ax.plot(b[0], b[1], marker="+", ms=10, color=col, mew=1.5, zorder=6)
+        who = r["robot"] if r["robot"] == r["role"] else f"{r['robot']} ({r['role']})"
+        ax.text(b[0] + 0.12, b[1] - 0.22, f"{who}\nbase ({1000 * b[0]:.0f}, {1000 * b[1]:.0f}) mm",
+                fontsize=8, color=col, weight="bold", va="top")
+        st = np.asarray(r["start_cell_mm"]) / 1000.0
+        ax.plot(st[0], st[1], marker="o", ms=6, color=col, zorder=7)
+        fv = np.asarray(r["force_start_cell_N"])
+        h = float(np.hypot(fv[0], fv[1]))
+        fn = float(np.linalg.norm(fv))
+        if fn > 0 and h > 0.2 * fn:
+            ax.annotate("", xy=(st[0] + 0.4 * fv[0] / h, st[1] + 0.4 * fv[1] / h), xytext=(st[0], st[1]),
+                        arrowprops={"arrowstyle": "-|>", "color": "#2b8a3e", "lw": 2}, zorder=7)
+        ax.text(st[0], st[1] + 0.08, f"{r['role']} TCP\nF {fn / 1e3:.1f} kN" + (" (up)" if fv[2] > 0.9 * fn else " (down)" if fv[2] < -0.9 * fn else ""),
+                fontsize=7, color=col, ha="center", va="bottom", zorder=8, bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0})
+    for b in n["bodies"]:
+        if b["role"] in ("yoke", "specimen", "component"):
+            p = b["center_cell_m"]
+            ax.plot(p[0], p[1], marker="s", ms=5, color="#495057", zorder=6)
+    if len(n["robots"]) == 2:
+        p1, p2 = (np.asarray(r["start_cell_mm"]) / 1000.0 for r in n["robots"])
+        ax.plot([p1[0], p2[0]], [p1[1], p2[1]], color="#495057", lw=3, alpha=0.6, zorder=4)
+    fx = n["fixture"]
+    if fx is not None:
+        corners = np.asarray(fx["corners_cell_m"])
+        ax.add_patch(Polygon(corners, closed=True, facecolor="#1c5fb8", alpha=0.35, edgecolor="#1c5fb8", lw=1.5, zorder=3))
+        cx, cy = fx["center_cell_m"][:2]
+        ax.plot(cx, cy, marker="x", color="#1c5fb8", ms=8, mew=2, zorder=6)
+        ax.annotate("", xy=(cx, cy), xytext=(0, cy), arrowprops={"arrowstyle": "<->", "color": "#1c5fb8", "lw": 0.9}, zorder=4)
+        ax.text(cx / 2, cy - 0.04, f"{fx['from_edges_mm']['x0']:.0f} mm", color="#1c5fb8", fontsize=8, ha="center", va="top")
+        ax.annotate("", xy=(cx, cy), xytext=(cx, 0), arrowprops={"arrowstyle": "<->", "color": "#1c5fb8", "lw": 0.9}, zorder=4)
+        ax.text(cx + 0.04, cy / 2, f"{fx['from_edges_mm']['y0']:.0f} mm", color="#1c5fb8", fontsize=8, rotation=90, va="center")
+    else:
+        ax.text(f.length / 2, f.width / 2, "no fixture: specimen between the grippers", fontsize=11, color="#1c5fb8",
+                ha="center", va="center", weight="bold")
+    ax.set_xlabel("cell x [m] (along the field's length)")
+    ax.set_ylabel("cell y [m]")
+    ax.tick_params(labelsize=7)
+    ax.set_title(f"clamping field {f.length:g} m x {f.width:g} m from above, to scale", fontsize=10)
+
+    _side_view(fig.add_axes([0.05, 0.64, 0.55, 0.24]), f, n, plan, cols)
+
+    lines = []
+    for r in n["robots"]:
+        sc, sb = r["start_cell_mm"], r["start_base_mm"]
+        fv, tv = r["force_start_cell_N"], r["torque_start_cell_Nm"]
+        who = r["robot"] if r["robot"] == r["role"] else f"{r['robot']} ({r['role']})"
+        lines.append((f"{who}: IK branch {r['branch']}", [
+            f"start cell X {sc[0]:.1f} Y {sc[1]:.1f} Z {sc[2]:.1f} mm",
+            "  A {:.2f} B {:.2f} C {:.2f} deg".format(*(_z(v) for v in r["start_cell_abc_deg"])),
+            f"start base X {sb[0]:.1f} Y {sb[1]:.1f} Z {sb[2]:.1f} mm",
+            "  A {:.2f} B {:.2f} C {:.2f} deg".format(*(_z(v) for v in r["start_base_abc_deg"])),
+            "  ".join(f"A{i + 1} {_z(v):.2f}" for i, v in enumerate(r["q_start_deg"][:3])),
+            "  ".join(f"A{i + 4} {_z(v):.2f}" for i, v in enumerate(r["q_start_deg"][3:])),
+            f"min margin {r['min_margin']:.3f} (step {r['min_margin_step']}" + (f", joint A{r['limiting_joint']})" if r["limiting_joint"] else ")"),
+            "F (" + ", ".join(f"{v / 1e3:.2f}" for v in fv) + ") kN, M (" + ", ".join(f"{v / 1e3:.2f}" for v in tv) + ") kN*m",
+        ]))
+    if fx is not None:
+        fe = fx["from_edges_mm"]
+        lines.append(("Fixture", [
+            f"{motion.fixture.name or 'fixture'}: {1000 * fx['size_m'][0]:.0f} x {1000 * fx['size_m'][1]:.0f} mm, "
+            f"{1000 * fx['size_m'][2]:.0f} mm high, yaw {fx['yaw_deg']:.1f} deg",
+            f"centre from x = 0 edge {fe['x0']:.0f} mm, from y = 0 edge {fe['y0']:.0f} mm",
+            f"slots: x {_slot_text(fx['slots'][0])}, y {_slot_text(fx['slots'][1])}"]))
+    else:
+        lines.append(("Fixture", ["none: the specimen hangs between the grippers (handed in by the operator)"]))
+    lines.append(("Load path", _load_text(motion) + [f"two-robot min margin {n['min_margin']:.3f}"]))
+    crit = _criteria_text(motion)
+    if crit:
+        lines.append(("Stop the test when (F/T monitoring)", [c.strip() for c in crit]))
+    lines.append(("Sync points (both KRL programs, in order)",
+                  [f"{s['name']} t {s['t_s']:.1f} s: {s['text']}" + (f" (waits: {', '.join(s['waits'])})" if s["waits"] else "")
+                   for s in n["sync"]] or ["none"]))
+    y = 0.89
+    for head, body in lines:
+        fig.text(0.635, y, head, fontsize=8.5, weight="bold")
+        y -= 0.021
+        for ln in body:
+            for k, part in enumerate(textwrap.wrap(ln, 70) or [""]):
+                fig.text(0.64 + (0.01 if k else 0.0), y, part, fontsize=6.8, family="monospace")
+                y -= 0.0175
+        y -= 0.008
+    fig.text(0.635, max(y, 0.02), "Positions: cell frame = field corner (0, 0), x along the length, z up. Data: the cell\n"
+             "and motion files (ASSUMPTION / ESTIMATE marked there).", fontsize=6, color="#555", va="top")
+    for t in fig.findobj(Text):
+        t.set_parse_math(False)
+    png, pdf = out / "setup.png", out / "setup.pdf"
+    try:
+        with atomic_path(png) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+        with atomic_path(pdf) as tmp:
+            fig.savefig(tmp, format="pdf")
+    finally:
+        plt.close(fig)
+    return {"setup.png": png, "setup.pdf": pdf, "numbers": n, "overflow": y < 0.02}
+

@@ -1,0 +1,192 @@
+"""The sync points of a set-up of two robots as KRL steps (:mod:`casp_twin.outputs.krl` builds the
+programs): the signal table, the steps at a sync point, the handshake's start and end, the HALTs
+where the operator hands a part in or secures it, and where on each robot's phases they go.
+
+Handshake rules (why: :func:`sync_steps`): both programs pass the same sync points in the same
+order; outputs are levels, reset at the start and after the last sync point without racing the
+other robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import InputError
+from ..models.setup import SyncPoint
+from .krl_text import KrlComment, KrlHalt, KrlSignal, KrlWait
+
+#: first ``$OUT`` and first ``$IN`` number of the synchronisation signals (one each per sync
+#: point, in order): defaults, NOT the cell's numbers (``DryRunOptions.krl_sync_io``)
+DEFAULT_SYNC_IO = (101, 101)
+
+
+class _Phases:
+    def __init__(self, phases):
+        self.phases = list(phases)
+
+
+def _krl_phases(traj) -> list:
+    """The phases as the KRL program sees them: a later ``load`` phase in which the robot does
+    not move (its load is shorter than the other's: it holds its end pose, still loaded) is a
+    ``wait`` (no motion); the first load phase is the load path."""
+    out, seen = [], False
+    for ph in traj.phases:
+        if ph.phase == "load":
+            q = np.atleast_2d(np.asarray(ph.q, dtype=float))
+            if seen and np.abs(q - q[0]).max() < 1e-9:
+                ph = dataclasses.replace(ph, phase="wait")
+            seen = True
+        out.append(ph)
+    return out
+
+
+def _bounds(traj) -> np.ndarray:
+    """Start time [s] of each phase and the end: (n + 1,)."""
+    d = [float(np.asarray(ph.t)[-1]) if np.asarray(ph.t).size else 0.0 for ph in traj.phases]
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+def _jaw_closed_at(traj, t: float) -> bool:
+    """Whether the robot's jaw is closed at time ``t`` [s] (after its clamp began, before its
+    release began)."""
+    b = _bounds(traj)
+    closed = False
+    for i, ph in enumerate(traj.phases):
+        if b[i] > t + 1e-9:
+            break
+        if ph.phase == "clamp":
+            closed = True
+        elif ph.phase == "release":
+            closed = False
+    return closed
+
+
+# --------------------------------------------------------------------------- KRL
+def _ascii(text: str) -> str:
+    """One line of plain ASCII for a KRL comment (controllers read the files as ANSI)."""
+    return " ".join(str(text).split()).encode("ascii", "replace").decode("ascii")
+
+
+def _signal_names(s: SyncPoint) -> tuple[str, str]:
+    return f"{s.name}_OUT", f"{s.name}_IN"
+
+
+def sync_signal_table(sync, other: str, io=DEFAULT_SYNC_IO) -> tuple:
+    """The synchronisation signals of one robot's program: ``((name, kind, number, what), ...)``,
+    outputs ``io[0], io[0] + 1, ...`` and inputs ``io[1], io[1] + 1, ...`` in sync order."""
+    out0, in0 = (int(v) for v in io)
+    rows = []
+    for k, s in enumerate(sync):
+        o, i = _signal_names(s)
+        rows.append((o, "$OUT", out0 + k, f"output: this robot has reached {s.name} (wire to {other}'s {i})"))
+        rows.append((i, "$IN", in0 + k, f"input: {other} has reached {s.name} ({other}'s {o})"))
+    return tuple(rows)
+
+
+def sync_steps(s: SyncPoint, robot: str, other: str, phase: str = "wait") -> list:
+    """The steps of one robot at a sync point: the comment, an advance-run stop (``WAIT SEC 0``:
+    the output is set when the robot stands there, not when the advance pointer passes), its
+    output TRUE and the wait for the other robot's output (a barrier: neither robot goes on
+    before both have reached the point, whichever the dry run had waiting).
+
+    Handshake over a whole program (both programs pass the same sync points in the same order):
+    at the start every own output is set FALSE (:func:`_start_steps`); an output is a level,
+    TRUE from its sync point on; after the last sync point :func:`_end_steps` sets them back to
+    FALSE without racing the other robot. ``tests/test_coop_export.py`` checks both programs'
+    texts over every interleaving of two runs in a row: no deadlock, and no wait passes on a
+    signal left from the previous run."""
+
+    o, i = _signal_names(s)
+    who = " and ".join(s.waits) if s.waits else "neither robot (both arrive at once in the dry run)"
+    return [KrlComment(phase, f"SYNC {s.name}: {_ascii(s.text)}"),
+            KrlComment(phase, f"  (t = {s.t:.3f} s in the dry run; waiting there: {who})"),
+            KrlWait(phase, seconds=0.0, comment="advance-run stop: set the output when the robot stands here"),
+            KrlSignal(o, True, phase, f"{robot} has reached {s.name}"),
+            KrlWait(phase, signal=i, comment=f"wait until {other} has reached {s.name}")]
+
+
+def _start_steps(sync, phase: str) -> list:
+
+    out = [KrlComment(phase, "reset of the sync outputs: this robot's sync outputs FALSE (a completed run leaves them FALSE;"),
+           KrlComment(phase, "  after an aborted run reset BOTH robots' outputs before starting both programs)")]
+    out += [KrlSignal(_signal_names(s)[0], False, phase) for s in sync]
+    # the other robot's last output is FALSE once it has ended the previous run's handshake
+    # (_end_steps): before that this robot must not set its first output again, or the other
+    # one, still waiting for this robot's first output to fall, would wait for ever
+    return out + [KrlWait(phase, signal=_signal_names(sync[-1])[1], value=False,
+                          comment="the other robot has ended its previous run (or never ran)")]
+
+
+def _end_steps(sync, other: str, phase: str) -> list:
+    """After the last sync point: every output but the last back to FALSE (the other robot is past
+    all of them: it has reached the last one), then wait until the other robot has reset its first
+    output (it is past the last sync point too, so it no longer waits for this robot's last
+    output), then the last output FALSE. Both programs end with every output FALSE, and no wait
+    of the next run can pass on a signal left from this one."""
+
+    out = [KrlComment(phase, "end of the sync handshake: outputs back to FALSE for the next run")]
+    out += [KrlSignal(_signal_names(s)[0], False, phase) for s in sync[:-1]]
+    out += [KrlWait(phase, signal=_signal_names(sync[0])[1], value=False, comment=f"{other} is past the last sync point too"),
+            KrlSignal(_signal_names(sync[-1])[0], False, phase)]
+    return out
+
+
+def _events(robot: str, other: str, phases, other_traj, sync, period: float, fixture: bool) -> dict:
+    """Boundary index -> steps: each sync point at the phase boundary it falls on (within 1.5
+    periods) or, inside a ``wait``, at that wait's end; a HALT before a clamp when there is no
+    fixture and the other robot does not hold the part yet (the operator hands the specimen in),
+    and before a release when the other robot no longer holds it (the operator secures the part)."""
+
+    traj = _Phases(phases)
+    b = _bounds(traj)
+    names = [ph.phase for ph in phases]
+    n = len(names)
+    ev: dict[int, list] = {}
+    placed = []
+    for s in sync:
+        dist = np.abs(b - s.t)
+        k = int(np.flatnonzero(dist <= dist.min() + 1e-9)[-1])  # ties (a zero-length phase): the later one
+        if abs(b[k] - s.t) > 1.5 * period:
+            i = int(np.searchsorted(b, s.t, side="right") - 1)
+            i = min(max(i, 0), n - 1)
+            if names[i] != "wait":
+                raise InputError(f"sync point {s.name} at t = {s.t:.3f} s is inside {robot}'s {names[i]} phase "
+                                 f"({b[i]:.3f}..{b[i + 1]:.3f} s): a robot meets the other at a phase boundary or in a wait")
+            k = i + 1
+        placed.append(k)
+        ev.setdefault(k, []).append(s)
+    if placed != sorted(placed):
+        raise InputError(f"sync points {', '.join(s.name for s in sync)} are not in the order of {robot}'s phases")
+    if "load" in names:
+        i_load = names.index("load")
+        at_load = [s.name for s, k in zip(sync, placed, strict=True) if k == i_load]
+        if not at_load:
+            raise InputError(f"no sync point at the start of {robot}'s load phase (t = {b[i_load]:.3f} s): "
+                             "both robots' loads must start together after a sync point")
+        for s, k in zip(sync, placed, strict=True):
+            if s.name == "SYNC_LOAD_START" and k != i_load:
+                raise InputError(f"sync point SYNC_LOAD_START (t = {s.t:.3f} s) is not at the start of {robot}'s load phase (t = {b[i_load]:.3f} s)")
+    out: dict[int, list] = {}
+    last = sync[-1].name if sync else None
+    for k in sorted(ev):
+        steps = []
+        for s in ev[k]:
+            steps += sync_steps(s, robot, other)
+            if s.name == last:
+                steps += _end_steps(sync, other, "wait")
+        out[k] = steps
+    if sync:
+        out.setdefault(0, [])
+        out[0] = _start_steps(sync, "wait") + out[0]
+    for i, ph in enumerate(traj.phases):
+        msg = None
+        if ph.phase == "clamp" and not fixture and not _jaw_closed_at(other_traj, b[i]):
+            msg = f"CASP: hand the specimen into the open jaw of {robot}, hold it, then START"
+        elif ph.phase == "release" and not _jaw_closed_at(other_traj, b[i]):
+            msg = f"CASP: {other} has let go - secure the part (crane or by hand), then START"
+        if msg:
+            out.setdefault(i, []).extend([KrlWait("wait", seconds=0.0, comment="advance-run stop: the message when the robot stands"),
+                                          KrlHalt("wait", msg[:80])])
+    return out
