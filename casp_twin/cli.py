@@ -794,7 +794,6 @@ def cmd_preview(args) -> int:
 
     from .engines.preview import (
         dryrun_scene,
-        preview_timeline,
         recording_visualizer,
         start_server,
         stop_server,
@@ -812,36 +811,22 @@ def cmd_preview(args) -> int:
         check_output_file(args.html, "--html", (".html", ".htm"))
     cell = load_cell(args.cell or BUNDLED_CELL)
     robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
-    scene, t, q, ph, t_real = {}, None, None, None, None
-    if args.run:
-        tj = Path(args.run) / "trajectory.json"
-        if not tj.is_file():
-            raise InputError(f"--run {args.run}: no trajectory.json there (write one with casp dryrun --out DIR)")
-        try:
-            data = json.loads(tj.read_text())
-            scene = data["meta"]["scene"]
+    if args.run:  # any dry-run directory: one robot (trajectory.json) or several (trajectory_robot_K.json)
+        from .outputs.preview import run_preview
 
-            class _Traj:
-                t = np.asarray(data["t"], dtype=float)
-                phase = np.asarray(data["phase"], dtype=object)
-
-            q = np.asarray(data["q"], dtype=float)
-            t = preview_timeline(_Traj, args.load_seconds)
-            ph, t_real = _Traj.phase, _Traj.t
-        except (ValueError, KeyError, TypeError) as e:
-            raise InputError(f"{tj}: not a casp dryrun trajectory.json ({type(e).__name__}: {e})") from None
-        missing = [n for n in scene.get("q", {}) if n not in robots]
-        if missing:
-            raise InputError(f"{tj}: robot {missing[0]!r} is not in the cell {cell.name}; valid names: {', '.join(robots)}")
+        build = run_preview(args.run, cell, robots, args.load_seconds)
+    else:
+        def build(vis):
+            return dryrun_scene(vis, cell, robots, {})
     if args.html:
         vis = recording_visualizer()
-        dryrun_scene(vis, cell, robots, scene, t=t, q=q, phase=ph, t_real=t_real)
+        build(vis)
         write_static_html(args.html, vis, title=f"casp-twin: {cell.name}")
         print(f"wrote {args.html}")
         return 0
     vis, proc, url = start_server()
     try:
-        dryrun_scene(vis, cell, robots, scene, t=t, q=q, phase=ph, t_real=t_real)
+        build(vis)
         print(f"meshcat preview of {cell.name} at {url} (127.0.0.1 only); Ctrl-C stops it", flush=True)
         t_end = time.monotonic() + args.seconds if args.seconds else None
         while t_end is None or time.monotonic() < t_end:

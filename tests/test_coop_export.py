@@ -435,6 +435,56 @@ def test_preview_animates_both_robots(case):
     assert f"{r1} (shared)" in texts and f"{r2} (shared)" in texts  # the robots' labels (names = roles here)
 
 
+
+def _runs(labels) -> list[tuple[int, int, str]]:
+    """(first, last, label) of each run of equal labels: the phases in the order they come."""
+    out, a = [], 0
+    for k in range(1, len(labels) + 1):
+        if k == len(labels) or labels[k] != labels[a]:
+            out.append((a, k - 1, labels[a]))
+            a = k
+    return out
+
+
+def test_preview_cli_from_a_two_robot_run(case, tmp_path, capsys):
+    """casp preview --run DIR --html of a two-robot directory: both robots and the yoke animate on
+    one clock from the trajectory files, the overlay's tracks follow each robot's rows (phases
+    and times read back from its CSV) and its planned force (the set-up's placement)."""
+    from casp_twin.cli import main
+    from casp_twin.engines.preview import external_urls
+
+    f = tmp_path / "two.html"
+    assert main(["preview", "--cell", str(CELL), "--run", str(case["out"]), "--html", str(f)]) == 0
+    html = f.read_text()
+    assert external_urls(html) == []
+    cmds = _commands(html)
+    anim = [c for c in cmds if c["type"] == "set_animation"]
+    assert len(anim) == 1
+    clips = {a["path"]: a["clip"] for a in anim[0]["animations"]}
+    r1, r2 = case["plan"].robots
+    k1 = clips[f"/meshcat/robots/{r1}/link_6"]["tracks"][0]["keys"]
+    k2 = clips[f"/meshcat/robots/{r2}/link_6"]["tracks"][0]["keys"]
+    assert [k["time"] for k in k1] == [k["time"] for k in k2]  # one clock
+    assert "/meshcat/objects/body_yoke_0" in clips and "/meshcat/objects/body_fixture_0" not in clips
+    objs = {c["path"] for c in cmds if c["type"] == "set_object"}
+    for name in ("body_fixture_0/g", "body_specimen_0/g", "body_yoke_0/g", f"body_grip_{r1}/g", f"body_grip_{r2}/g"):
+        assert f"/meshcat/objects/{name}" in objs
+    data = json.loads(re.search(r'id="casp-overlay-data">(.*?)</script>', html).group(1))
+    assert [tr["robot"] for tr in data["tracks"]] == [r1, r2]
+    for k, (tr, part) in enumerate(zip(data["tracks"], case["plan"].parts, strict=True)):
+        rows = read_trajectory_csv(case["out"] / f"trajectory_robot_{k + 1}.csv")
+        runs = _runs(list(rows["phase"]))
+        assert [s["phase"] for s in tr["timeline"]] == [r[2] for r in runs]
+        assert [s["r0"] for s in tr["timeline"]] == pytest.approx([float(rows["t"][a]) for a, _, _ in runs], abs=1e-9)
+        assert tr["timeline"][-1]["r1"] == pytest.approx(float(rows["t"][-1]), abs=1e-9)
+        assert tr["force_n"] == pytest.approx(float(np.linalg.norm(part.w_cell[0][:3])), rel=1e-12)
+    # an incomplete two-robot directory: refused, saying what is missing
+    bad = tmp_path / "half"
+    bad.mkdir()
+    (bad / "trajectory_robot_2.json").write_text((case["out"] / "trajectory_robot_2.json").read_text())
+    assert main(["preview", "--cell", str(CELL), "--run", str(bad), "--html", str(f)]) == 2
+    assert "without trajectory_robot_1.json" in capsys.readouterr().err
+
 def test_setup_sheet_numbers(case):
     from casp_twin.outputs.setup_sheet import set_up_sheet_numbers
 
