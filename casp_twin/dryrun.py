@@ -213,16 +213,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         time_joint_path,
     )
     from .models.robot import robot_for_placement
-    from .outputs.export import (
-        KrlIO,
-        export_rows,
-        krl_program,
-        krl_tool,
-        monitoring_lines,
-        write_krl_program,
-        write_trajectory_csv,
-        write_trajectory_json,
-    )
+    from .outputs.export import export_rows, write_exports
     from .placement.search import place
 
     res = DryRunResult(False, "", out)
@@ -312,12 +303,6 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
     nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
     res.files["heatmap.png"] = out / "heatmap.png"
     stages["heatmap"] = time.perf_counter() - t1
-    from .outputs.setup_sheet import write_setup_sheet
-
-    t1 = time.perf_counter()
-    sheet = write_setup_sheet(out, cell, cand, motion, program=opt.program)
-    res.files.update({k: sheet[k] for k in ("setup.png", "setup.pdf")})
-    stages["setup_sheet"] = time.perf_counter() - t1
 
     # timing and its checks
     t1 = time.perf_counter()
@@ -381,39 +366,15 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
             "cell_file": str(Path(cell.source).resolve()) if cell.source else None,
             "motion_file": str(Path(motion.source).resolve()) if motion.source else None}
     res.meta = meta
-    t2 = time.perf_counter()
-    res.files["trajectory.csv"] = write_trajectory_csv(out / "trajectory.csv", robot, traj, rows=rows)
-    stages["export_csv"] = time.perf_counter() - t2
-    t2 = time.perf_counter()
-    res.files["trajectory.json"] = write_trajectory_json(out / "trajectory.json", robot, traj, meta=meta, rows=rows)
-    stages["export_json"] = time.perf_counter() - t2
-    header = [
-        f"Motion {motion.name}; placement: {cand.robot}, branch {cand.branch}, min margin {cand.min_margin:.3f}",
-        f"Start TCP (base) {', '.join(f'{1000 * v:.1f}' for v in cand.T_base_start[:3, 3])} mm; planner {opt.planner}, seed {opt.seed}",
-        "Grip: approach to the pre-position, insertion, clamp, load, release, departure, retreat (trajectory.csv phases)",
-    ]
-    if len(comps) > 1:
-        header.append("Superimposed load paths: LIN segments of the combined motion at the test speeds (docs/dryrun.md)")
-    # the KRL program from the timed phases (export.krl_program: PTP waypoints, the insertion and
-    # departure as LIN, jaw commands, the load segments); C_PTP clearances in the approach world
-    prog = krl_program(
-        robot, traj, opt.program, header=header, velocity_scale=opt.velocity_scale,
-        T_robroot_base=np.linalg.inv(cell.T_cell_base(cand.robot)),
-        base_name="the cell frame (clamping field corner, x along its length, z up)",
-        tool=krl_tool(robot, cell.robot(cand.robot).tool.name), monitoring=monitoring_lines(motion),
-        tool_no=opt.krl_tool_no, base_no=opt.krl_base_no, io=KrlIO(*opt.krl_io), margin=opt.margin,
-        clearance={k: c for k in ("approach", "retreat") if (c := segment_clearances(fw.free, cand.robot, plans[k].path)) is not None},
-    )
-    src, dat = write_krl_program(out, prog)
-    res.files[src.name] = src
-    res.files[dat.name] = dat
-    stages["exports"] = time.perf_counter() - t1
-    if not opt.simulate:  # else the simulation writes it once, on the simulated motion and force
-        from .engines.preview import write_preview
+    # one exporter for every set-up: the trajectory files, the KRL program, the set-up sheet and
+    # (unless the simulation writes it with the simulated force) the preview
+    from .placement.world import to_setup_plan
 
-        t1 = time.perf_counter()
-        res.files["preview.html"] = write_preview(out / "preview.html", cell, robots, scene, traj, motion.name, opt.load_preview_s)
-        stages["preview"] = time.perf_counter() - t1
+    plan = to_setup_plan(cand, cell, motion, robots)
+    clearance = {cand.robot: {k: c for k in ("approach", "retreat") if (c := segment_clearances(fw.free, cand.robot, plans[k].path)) is not None}}
+    res.files.update(write_exports(out, cell, motion, robots, plan, {cand.robot: traj}, [], opt, meta=meta, clearance=clearance,
+                                   preview=not opt.simulate, scene=scene))
+    stages["exports"] = time.perf_counter() - t1
     nums["run_s"] = time.perf_counter() - t_all
     if problems:
         res.reason = "; ".join(problems)
