@@ -1,8 +1,11 @@
 """``report.md``: what a dry run found, in the order a test engineer reads it (the verdict,
 the assumptions it rests on, placement, collision world and grip, phases, clearances, files;
-the simulation's section after it). One writer per set-up kind for now: one robot
-(:func:`write_report`) and two robots (:func:`write_two_robot_report`). Every user string
-goes through :func:`casp_twin.outputs.files.md_escape`."""
+the simulation's section after it). One writer for every set-up, :func:`write_report`: a set-up
+of one robot reports its placement, collision world, grip and phases; a set-up of several robots
+(its numbers carry the ``mode``) each robot's part, the bodies, the procedure on one clock, the
+sync points and the closest approaches. The lines both share (the seed and planner, the planning
+of each joint-space phase, the open-jaw checks, the files) are written by one function each.
+Every user string goes through :func:`casp_twin.outputs.files.md_escape`."""
 
 from __future__ import annotations
 
@@ -123,7 +126,37 @@ def _not_simulated(res: DryRunResult, opt: DryRunOptions) -> str:
             "model), the force/torque monitoring and the cable tow" + krl)
 
 
-def write_report(out: Path, res, opt) -> None:
+def _run_line(opt: DryRunOptions) -> str:
+    """The run's settings: seed, planner, timing period, joint speed."""
+    return (f"Seed {opt.seed}, planner {md_escape(opt.planner)}, timing period {1000 * opt.period:g} ms, "
+            f"approach/retreat at {100 * opt.velocity_scale:g} % of the datasheet joint speeds.")
+
+
+def _planning_line(k: str, d: dict, planner: str) -> str:
+    """One joint-space phase's planning: planner (or direct), waypoints, length, times, checks."""
+    p = d.get("planner", planner)
+    how = "direct: the straight joint segment is collision-free" if p == "direct" else p
+    return (f"- {k} ({how}): {d['waypoints']} waypoints, {d['length_rad']:.3f} rad, planned in {d['planning_s']:.3f} s, "
+            f"validated in {d['validation_s']:.3f} s ({d['checks']} checks)")
+
+
+def _write(out: Path, res, L: list[str], krl_note: bool) -> None:
+    """The files section (every file of the run and report.md), then report.md written."""
+    files = sorted(set(res.files) | {"report.md"})
+    L += ["## Files", ""] + [f"- `{k}`" for k in files] + [""]
+    if krl_note and any(f.endswith(".src") for f in files):
+        L += ["The KRL program is a dry-run export for review, not a released robot program.", ""]
+    atomic_write_text(out / "report.md", "\n".join(L))
+    res.files["report.md"] = out / "report.md"
+
+
+def write_report(out: Path, res, opt, plan=None, att=None) -> None:
+    """Write ``report.md`` of a dry run of any set-up into ``out`` (module doc): ``res`` the
+    :class:`casp_twin.procedure.options.DryRunResult` (its ``numbers``), ``opt`` the options;
+    a set-up of several robots also its :class:`casp_twin.models.setup.SetupPlan` (None before
+    one is chosen) and the procedure's attempt ``att`` (None when it failed)."""
+    if res.numbers.get("mode") not in (None, "single"):  # the numbers of a set-up of several robots
+        return _write_set_up_report(out, res, opt, plan, att)
     n = res.numbers
     p = n.get("placement") or {}
     L = [f"# Dry run: {md_escape(n.get('motion'))} in {md_escape(n.get('cell'))}", "", _verdict(res, opt), ""]
@@ -158,8 +191,7 @@ def write_report(out: Path, res, opt) -> None:
         _not_simulated(res, opt),
         "",
     ]
-    L.append(f"Seed {opt.seed}, planner {md_escape(opt.planner)}, timing period {1000 * opt.period:g} ms, "
-             f"approach/retreat at {100 * opt.velocity_scale:g} % of the datasheet joint speeds.")
+    L.append(_run_line(opt))
     L.append("")
     # ---- placement
     L += ["## Placement", ""]
@@ -280,21 +312,18 @@ def write_report(out: Path, res, opt) -> None:
                   "(none closer in a GO run).", ""]
         for k in ("approach", "retreat"):
             if "planning_s" in n.get(k, {}):
-                d = n[k]
-                how = "direct: the straight joint segment is collision-free" if d.get("planner") == "direct" else d.get("planner", opt.planner)
-                L.append(f"- {k} ({how}): {d['waypoints']} waypoints, {d['length_rad']:.3f} rad, planned in {d['planning_s']:.3f} s, "
-                         f"validated in {d['validation_s']:.3f} s ({d['checks']} checks)")
+                L.append(_planning_line(k, n[k], opt.planner))
         L.append("")
         if "preview.html" in res.files:
             L += ["Preview: every phase in real time except the load phase, compressed to "
                   f"{opt.load_preview_s:g} s.", ""]
-    files = sorted(set(res.files) | {"report.md"})
-    L += ["## Files", ""] + [f"- `{k}`" for k in files] + [""]
-    if any(f.endswith(".src") for f in files):
-        L += ["The KRL program is a dry-run export for review, not a released robot program.", ""]
-    atomic_write_text(out / "report.md", "\n".join(L))
-    res.files["report.md"] = out / "report.md"
+    _write(out, res, L, krl_note=True)
 def write_two_robot_report(out: Path, res, opt, plan, att) -> None:
+    """:func:`write_report` of a set-up of two robots (the name the two-robot orchestration calls)."""
+    write_report(out, res, opt, plan, att)
+
+
+def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
     n = res.numbers
     L = [f"# Two-robot dry run: {md_escape(n.get('motion'))} in {md_escape(n.get('cell'))} (mode {n.get('mode')})", ""]
     if res.ok:
@@ -324,8 +353,7 @@ def write_two_robot_report(out: Path, res, opt, plan, att) -> None:
                  + ": the specimen's deformation and fracture, the clamping forces, the termination criteria (the whole path is run), "
                  "both robots' deflection and dynamics under load, the force sharing by the cell's cooperation package, the cable tows.")
     L.append("")
-    L.append(f"Seed {opt.seed}, planner {md_escape(opt.planner)}, timing period {1000 * opt.period:g} ms, approach/retreat at "
-             f"{100 * opt.velocity_scale:g} % of the datasheet joint speeds.")
+    L.append(_run_line(opt))
     L.append("")
     L += ["## Placement", ""]
     if n.get("placement_message"):
@@ -373,9 +401,7 @@ def write_two_robot_report(out: Path, res, opt, plan, att) -> None:
         L += [f"| {s['name']} | {s['t_s']:.2f} | {', '.join(s['waits'])} | {md_escape(s['text'])} |" for s in n["sync"]]
         L.append("")
         for k, v in (n.get("planning") or {}).items():
-            how = "direct: the straight joint segment is collision-free" if v["planner"] == "direct" else v["planner"]
-            L.append(f"- {k} ({how}): {v['waypoints']} waypoints, {v['length_rad']:.3f} rad, planned in {v['planning_s']:.3f} s, "
-                     f"validated in {v['validation_s']:.3f} s ({v['checks']} checks)")
+            L.append(_planning_line(k, v, opt.planner))
         L.append("")
         L += open_jaw_lines(n.get("open_jaw_checks"), "its grip", "grip")
         L += ["## Closest approaches", "",
@@ -395,7 +421,4 @@ def write_two_robot_report(out: Path, res, opt, plan, att) -> None:
     if sim:
         sec = sim.get("report_section")
         L += [sec, ""] if sec else ["## Simulation", "", "```", dumps_strict({k: v for k, v in sim.items() if k != "files"}, indent=1, default=str)[:4000], "```", ""]
-    files = sorted(set(res.files) | {"report.md"})
-    L += ["## Files", ""] + [f"- `{k}`" for k in files] + [""]
-    atomic_write_text(out / "report.md", "\n".join(L))
-    res.files["report.md"] = out / "report.md"
+    _write(out, res, L, krl_note=False)
