@@ -860,11 +860,13 @@ def overlay_html(labels: list, timeline: list, force_n: float = 0.0, force_timel
             f"<script type=\"application/json\" id=\"casp-overlay-data\">{js}</script>\n<script>{_OVERLAY_JS}</script>\n")
 
 
-def write_preview(path, cell, robots: dict, scene: dict, traj, name: str, load_preview_s: float) -> Path:
-    """``preview.html``: the animated Meshcat scene of ``traj`` (a DryRunTrajectory) with its
-    overlay; ``scene["force_timeline"]`` (``t`` [s, trajectory clock], ``n`` [N]), when the
-    simulation set it, makes the overlay show the simulated force instead of the nominal one."""
+def write_preview(path, cell, robots: dict, scene: dict, traj, name: str, load_preview_s: float, title: str | None = None) -> Path:
+    """``preview.html`` of a set-up of one robot: the animated Meshcat scene of ``traj`` (a
+    DryRunTrajectory) with its overlay; ``scene["force_timeline"]`` (``t`` [s, trajectory
+    clock], ``n`` [N]), when the simulation set it, makes the overlay show the simulated force
+    instead of the nominal one. Title ``title`` or ``casp-twin dry run: NAME``. (Any set-up:
+    :func:`casp_twin.outputs.preview.write_preview`.)"""
     vis = recording_visualizer()
     tp = preview_timeline(traj, load_preview_s)
     dryrun_scene(vis, cell, robots, scene, t=tp, q=traj.q, phase=traj.phase, t_real=traj.t)
-    return write_static_html(path, vis, title=f"casp-twin dry run: {name}")
+    return write_static_html(path, vis, title=title or f"casp-twin dry run: {name}")

@@ -163,18 +163,13 @@ def write_preview(path, cell, robots: dict, plan: SetupPlan, trajs: dict, title:
     from ..engines import preview as pv
 
     names = list(plan.robots)
-    vis = pv.recording_visualizer()
     if len(names) == 1:
         if scene is None:
             raise InputError("preview of a one-robot set-up: the dry run's scene is needed (meta.scene)")
-        tr = trajs[names[0]]
-        sc = dict(scene)
-        if force_timeline is not None:
-            sc["force_timeline"] = force_timeline
-        tp = pv.preview_timeline(tr, load_preview_s)
-        pv.dryrun_scene(vis, cell, robots, sc, t=tp, q=tr.q, phase=tr.phase, t_real=tr.t, fps=fps)
-    else:
-        set_up_scene(vis, cell, robots, plan, trajs, load_preview_s, force_timeline, fps)
+        sc = dict(scene) if force_timeline is None else dict(scene, force_timeline=force_timeline)
+        return pv.write_preview(path, cell, robots, sc, trajs[names[0]], plan.robots[0], load_preview_s, title=title)
+    vis = pv.recording_visualizer()
+    set_up_scene(vis, cell, robots, plan, trajs, load_preview_s, force_timeline, fps)
     return pv.write_static_html(path, vis, title=title)
 
 
