@@ -594,3 +594,31 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     z = {k: float(re.search(r"Z (-?[\d.]+)", v[1]).group(1)) for k, v in parse_dat(dat).items() if v[0] == "FRAME" and k.startswith("X")}
     ins = next(m["target"] for m in p["motions"] if m["fold"][0] == "INSERT")
     assert z["XLOAD_END"] - z[ins] == pytest.approx(500 * LOAD_PIECE, abs=1e-3)  # half the piece
+
+
+def test_file_names_per_set_up():
+    """One exporter, one naming rule: a set-up of one robot keeps the one-robot names, several
+    robots get _robot_K (KRL: at most 24 characters)."""
+    from casp_twin.outputs.export import export_names, program_name
+
+    assert export_names("casp_dryrun", 1) == ("trajectory.csv", "trajectory.json", "casp_dryrun.src", "casp_dryrun.dat",
+                                              "setup.png", "setup.pdf", "preview.html")
+    assert export_names("p", 2)[:8] == ("trajectory_robot_1.csv", "trajectory_robot_1.json", "p_robot_1.src", "p_robot_1.dat",
+                                        "trajectory_robot_2.csv", "trajectory_robot_2.json", "p_robot_2.src", "p_robot_2.dat")
+    assert program_name("x" * 24, 1, 0) == "x" * 24
+    with pytest.raises(InputError, match="KRL allows 24"):
+        program_name("x" * 17, 2, 1)
+
+
+def test_krl_refuses_a_set_up_of_three_robots(case):
+    """The sync handshake pairs two programs: three robots are refused with the reason, before
+    anything is written."""
+    from casp_twin.outputs.krl import krl_programs
+
+    plan, trajs = case["plan"], dict(case["trajs"])
+    r1 = plan.robots[0]
+    third = dataclasses.replace(plan.parts[0], robot="robot_3")
+    plan3 = dataclasses.replace(plan, parts=(*plan.parts, third), loads=(*plan.loads, plan.loads[0]))
+    trajs["robot_3"] = trajs[r1]
+    with pytest.raises(InputError, match="pairs two robots' programs; this set-up has 3 robots"):
+        krl_programs(case["cell"], case["motion"], case["robots"], plan3, trajs, case["sync"], case["opt"])
