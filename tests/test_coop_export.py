@@ -1,4 +1,4 @@
-"""Two-robot exports (casp_twin.outputs.two_robot) of a real two-robot procedure: the shared 60 kN pull
+"""Two-robot exports (casp_twin.outputs.export.write_exports) of a real two-robot procedure: the shared 60 kN pull
 (scenes/motions/tensile_60kN_shared.yaml) placed by casp_twin.placement.shared.place_shared, converted
 to a SetupPlan by a small builder here (the dry run's own adapter is coopdry's), timed by
 casp_twin.engines.timing (joint paths home -> pre-position, the insertion, the jaw dwell, a 0.5 mm piece of
@@ -38,8 +38,7 @@ from casp_twin.models.cell import load_cell
 from casp_twin.models.motion import load_motion
 from casp_twin.models.robot import robot_for_placement
 from casp_twin.models.setup import ArmLoad, Body, Grip, SetupPlan, SyncPoint
-from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv
-from casp_twin.outputs.two_robot import write_two_robot_exports
+from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv, write_exports
 from casp_twin.placement.shared import place_shared
 
 REPO = Path(__file__).resolve().parents[1]
@@ -157,13 +156,14 @@ def case(tmp_path_factory):
             SyncPoint("SYNC_R2_CLEAR", t_d, (r1,), "robot_2 has released and retreated; robot_1 may release")]
     opt = DryRunOptions(simulate=False)
     out = tmp_path_factory.mktemp("coop_export")
-    files = write_two_robot_exports(out, cell, motion, robots, plan, {r1: tr1, r2: tr2}, sync, opt)
+    meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner}
+    files = write_exports(out, cell, motion, robots, plan, {r1: tr1, r2: tr2}, sync, opt, meta=meta)
     return {"cell": cell, "motion": motion, "plan": plan, "robots": robots, "trajs": {r1: tr1, r2: tr2}, "sync": sync,
             "files": files, "out": out, "opt": opt, "t": (t_a, t_b, t_c, t_d, t_e)}
 
 
 def test_files_written(case):
-    from casp_twin.outputs.two_robot import export_names
+    from casp_twin.outputs.export import export_names
 
     names = {"trajectory_robot_1.csv", "trajectory_robot_1.json", "trajectory_robot_2.csv", "trajectory_robot_2.json",
              "casp_dryrun_robot_1.src", "casp_dryrun_robot_1.dat", "casp_dryrun_robot_2.src", "casp_dryrun_robot_2.dat",
@@ -356,7 +356,7 @@ def test_krl_both_programs_sync_deadlock_free(case):
 
 
 def test_krl_sync_errors(case):
-    from casp_twin.outputs.two_robot import krl_programs
+    from casp_twin.outputs.krl import krl_programs
 
     r1, r2 = case["plan"].robots
     args = (case["cell"], case["motion"], case["robots"], case["plan"], case["trajs"])
@@ -435,11 +435,61 @@ def test_preview_animates_both_robots(case):
     assert f"{r1} (shared)" in texts and f"{r2} (shared)" in texts  # the robots' labels (names = roles here)
 
 
+
+def _runs(labels) -> list[tuple[int, int, str]]:
+    """(first, last, label) of each run of equal labels: the phases in the order they come."""
+    out, a = [], 0
+    for k in range(1, len(labels) + 1):
+        if k == len(labels) or labels[k] != labels[a]:
+            out.append((a, k - 1, labels[a]))
+            a = k
+    return out
+
+
+def test_preview_cli_from_a_two_robot_run(case, tmp_path, capsys):
+    """casp preview --run DIR --html of a two-robot directory: both robots and the yoke animate on
+    one clock from the trajectory files, the overlay's tracks follow each robot's rows (phases
+    and times read back from its CSV) and its planned force (the set-up's placement)."""
+    from casp_twin.cli import main
+    from casp_twin.engines.preview import external_urls
+
+    f = tmp_path / "two.html"
+    assert main(["preview", "--cell", str(CELL), "--run", str(case["out"]), "--html", str(f)]) == 0
+    html = f.read_text()
+    assert external_urls(html) == []
+    cmds = _commands(html)
+    anim = [c for c in cmds if c["type"] == "set_animation"]
+    assert len(anim) == 1
+    clips = {a["path"]: a["clip"] for a in anim[0]["animations"]}
+    r1, r2 = case["plan"].robots
+    k1 = clips[f"/meshcat/robots/{r1}/link_6"]["tracks"][0]["keys"]
+    k2 = clips[f"/meshcat/robots/{r2}/link_6"]["tracks"][0]["keys"]
+    assert [k["time"] for k in k1] == [k["time"] for k in k2]  # one clock
+    assert "/meshcat/objects/body_yoke_0" in clips and "/meshcat/objects/body_fixture_0" not in clips
+    objs = {c["path"] for c in cmds if c["type"] == "set_object"}
+    for name in ("body_fixture_0/g", "body_specimen_0/g", "body_yoke_0/g", f"body_grip_{r1}/g", f"body_grip_{r2}/g"):
+        assert f"/meshcat/objects/{name}" in objs
+    data = json.loads(re.search(r'id="casp-overlay-data">(.*?)</script>', html).group(1))
+    assert [tr["robot"] for tr in data["tracks"]] == [r1, r2]
+    for k, (tr, part) in enumerate(zip(data["tracks"], case["plan"].parts, strict=True)):
+        rows = read_trajectory_csv(case["out"] / f"trajectory_robot_{k + 1}.csv")
+        runs = _runs(list(rows["phase"]))
+        assert [s["phase"] for s in tr["timeline"]] == [r[2] for r in runs]
+        assert [s["r0"] for s in tr["timeline"]] == pytest.approx([float(rows["t"][a]) for a, _, _ in runs], abs=1e-9)
+        assert tr["timeline"][-1]["r1"] == pytest.approx(float(rows["t"][-1]), abs=1e-9)
+        assert tr["force_n"] == pytest.approx(float(np.linalg.norm(part.w_cell[0][:3])), rel=1e-12)
+    # an incomplete two-robot directory: refused, saying what is missing
+    bad = tmp_path / "half"
+    bad.mkdir()
+    (bad / "trajectory_robot_2.json").write_text((case["out"] / "trajectory_robot_2.json").read_text())
+    assert main(["preview", "--cell", str(CELL), "--run", str(bad), "--html", str(f)]) == 2
+    assert "without trajectory_robot_1.json" in capsys.readouterr().err
+
 def test_setup_sheet_numbers(case):
-    from casp_twin.outputs.two_robot import sheet_numbers_two
+    from casp_twin.outputs.setup_sheet import set_up_sheet_numbers
 
     cell, plan = case["cell"], case["plan"]
-    n = sheet_numbers_two(cell, case["motion"], plan, case["sync"])
+    n = set_up_sheet_numbers(cell, case["motion"], plan, case["sync"])
     for r, part in zip(n["robots"], plan.parts, strict=True):
         assert r["q_start_deg"] == pytest.approx(np.degrees(part.Q[0]).tolist())
         assert r["start_cell_mm"][2] == pytest.approx(1300.0)
@@ -462,7 +512,7 @@ def test_krl_resisting_robot_and_pivot_load(case):
     from casp_twin.engines.timing import TimedPhase
     from casp_twin.models.poses import abc_to_matrix
     from casp_twin.outputs.export import render_krl
-    from casp_twin.outputs.two_robot import _pivot_load, krl_programs
+    from casp_twin.outputs.krl import _pivot_load, krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -520,7 +570,7 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     load ends) and then stands still until SYNC_LOAD_END, like a wait."""
     from casp_twin.engines.timing import TimedPhase
     from casp_twin.outputs.export import render_krl
-    from casp_twin.outputs.two_robot import krl_programs
+    from casp_twin.outputs.krl import krl_programs
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -544,3 +594,31 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     z = {k: float(re.search(r"Z (-?[\d.]+)", v[1]).group(1)) for k, v in parse_dat(dat).items() if v[0] == "FRAME" and k.startswith("X")}
     ins = next(m["target"] for m in p["motions"] if m["fold"][0] == "INSERT")
     assert z["XLOAD_END"] - z[ins] == pytest.approx(500 * LOAD_PIECE, abs=1e-3)  # half the piece
+
+
+def test_file_names_per_set_up():
+    """One exporter, one naming rule: a set-up of one robot keeps the one-robot names, several
+    robots get _robot_K (KRL: at most 24 characters)."""
+    from casp_twin.outputs.export import export_names, program_name
+
+    assert export_names("casp_dryrun", 1) == ("trajectory.csv", "trajectory.json", "casp_dryrun.src", "casp_dryrun.dat",
+                                              "setup.png", "setup.pdf", "preview.html")
+    assert export_names("p", 2)[:8] == ("trajectory_robot_1.csv", "trajectory_robot_1.json", "p_robot_1.src", "p_robot_1.dat",
+                                        "trajectory_robot_2.csv", "trajectory_robot_2.json", "p_robot_2.src", "p_robot_2.dat")
+    assert program_name("x" * 24, 1, 0) == "x" * 24
+    with pytest.raises(InputError, match="KRL allows 24"):
+        program_name("x" * 17, 2, 1)
+
+
+def test_krl_refuses_a_set_up_of_three_robots(case):
+    """The sync handshake pairs two programs: three robots are refused with the reason, before
+    anything is written."""
+    from casp_twin.outputs.krl import krl_programs
+
+    plan, trajs = case["plan"], dict(case["trajs"])
+    r1 = plan.robots[0]
+    third = dataclasses.replace(plan.parts[0], robot="robot_3")
+    plan3 = dataclasses.replace(plan, parts=(*plan.parts, third), loads=(*plan.loads, plan.loads[0]))
+    trajs["robot_3"] = trajs[r1]
+    with pytest.raises(InputError, match="pairs two robots' programs; this set-up has 3 robots"):
+        krl_programs(case["cell"], case["motion"], case["robots"], plan3, trajs, case["sync"], case["opt"])
