@@ -1,27 +1,21 @@
-"""The full-cell dry run (``casp dryrun``): placement, heatmap, the grip as a procedure,
-collision-aware approach and retreat, timing, exports, 3-D preview and a go/no-go report.
+"""The full-cell dry run (``casp dryrun``) of any set-up, one robot or two: placement, the grip
+as a procedure, collision-aware approach and retreat, timing, exports, 3-D preview, simulation
+and a go/no-go report. :func:`run_dryrun` is the one entry; one orchestration runs every
+set-up:
 
-Steps (each reported through ``progress``):
-
-1. placement (:func:`casp_twin.placement.search.place`, or a ``placement.json`` of ``casp place``):
-   robot, start pose, branch, capacity margins; the fixture point on the field's slot grid by
-   default;
-2. the collision world (:mod:`casp_twin.placement.world`): the cell, the other robots parked at
-   their home configurations, the fixture, the specimen (from the fixture top into the upper
-   jaw) and the upper jaw's open/closed geometry (:class:`casp_twin.placement.world.JawModel`);
-3. the grip as the lab runs it, phase by phase (:data:`casp_twin.engines.timing.PHASES`):
-   ``approach`` home -> the pre-position on the specimen's axis (joint space, planned with the
-   specimen and the fixture as obstacles, jaw open; the jaw's mouth ``clear_distance`` beyond
-   the specimen's end), ``insert`` (a straight TCP line along the axis at ``insert_speed`` to
-   the clamping pose: the open jaw may pass around the specimen only inside its opening),
-   ``clamp`` (the jaw closes: a dwell of ``clamp_s``), ``load`` (the load path at the test
-   velocity), ``release`` (the jaw opens: a dwell of ``release_s``), ``depart`` (the straight
-   line back out along the axis) and ``retreat`` -> home (joint space, planned);
-4. timing (:mod:`casp_twin.engines.timing`) and its checks: joint limits, TCP speed within 1 %;
-5. clearances along every phase (densified to at most 1 deg per joint between checks);
-6. exports: ``placement.json``, ``trajectory.csv``, ``trajectory.json`` (the load phase
-   decimated to ``export_period``), ``NAME.src`` / ``NAME.dat`` (KRL), ``preview.html``,
-   ``heatmap.png``, ``setup.png`` / ``setup.pdf`` (the set-up sheet), ``report.md``.
+1. placement: one robot, :func:`casp_twin.placement.search.place` (or a ``placement.json`` of
+   ``casp place``), each feasible candidate as the set-up with one robot
+   (:func:`casp_twin.placement.world.to_setup_plan`); two robots, the search of the motion's
+   mode (``shared``, ``opposed``, ``independent``), its plans
+   (:class:`casp_twin.models.setup.SetupPlan`);
+2. the grip procedure of each plan, best first, until one passes
+   (:func:`casp_twin.procedure.run.attempt`): the collision world of the set-up's bodies, each
+   robot's approach (planned), insertion along its tool axis into the open jaw, clamp, the load
+   on one clock, release, departure, retreat (planned), the sync points of several robots, the
+   clearances and the timing checks (joint limits, TCP speed within 1 %);
+3. exports: ``placement.json``, the trajectory files (the load phase decimated to
+   ``export_period``), the KRL program of each robot, ``preview.html``, the heatmap (one robot),
+   the set-up sheet, ``report.md``; then the simulation (PyBullet) and the report once more.
 
 The run is ``ok`` (GO) only when the placement is feasible, every phase is collision-free and
 every timing check holds; otherwise ``reason`` says why (NO-GO; the CLI exits 1).
@@ -42,9 +36,8 @@ from .models.poses import matrix_to_abc, pose_dict
 from .outputs.files import atomic_write_text, dumps_strict
 from .outputs.report import write_report, write_two_robot_report
 from .placement.world import SPECIMEN_DIAMETER  # noqa: F401 (re-exported: the dry run's default diameter)
-from .procedure import grip
-from .procedure import two_robot as proc2
-from .procedure.grip import _clearance, _deg, _objects, densify, segment_clearances  # noqa: F401 (densify: re-exported)
+from .procedure import run as proc
+from .procedure.grip import _deg, densify  # noqa: F401 (densify: re-exported)
 from .procedure.options import (  # noqa: F401 (re-exported: the dry run's public settings)
     CAPACITY_UNCERTAINTY,
     CLAMP_S,
@@ -169,7 +162,8 @@ def _abc_matrix(abc):
 
 
 def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, progress=print) -> DryRunResult:
-    """Run the whole dry run and write its files into ``out_dir``.
+    """Run the whole dry run of any set-up (one robot, or two robots for a motion with a
+    ``two_robot`` block) and write its files into ``out_dir``.
 
     Args:
         cell: a :class:`casp_twin.models.cell.Cell` or a path to a cell file.
@@ -181,7 +175,11 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
 
     Returns:
         a :class:`DryRunResult`; ``ok`` False with a ``reason`` when the placement is
-        infeasible, a phase collides or cannot be planned, or a timing check fails.
+        infeasible, a phase collides or cannot be planned, or a timing check fails. One
+        robot: ``placement`` is the :class:`casp_twin.placement.search.PlacementResult`,
+        ``trajectory`` its :class:`casp_twin.engines.timing.DryRunTrajectory`; two robots:
+        ``placement`` the chosen :class:`casp_twin.models.setup.SetupPlan`, ``trajectory`` a
+        dict robot name -> trajectory (all on one clock).
     """
     from .models.cell import load_cell
     from .models.motion import load_motion
@@ -196,45 +194,101 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
         cell = load_cell(cell)
     if isinstance(motion, (str, Path)):
         motion = load_motion(motion)
+    names = output_names(opt.program)
     if getattr(motion, "two_robot", None) is not None:  # a set-up of two robots
-        return run_two_robot_dryrun(cell, motion, out_dir, opt, progress)
+        _check_two_robot(cell, motion, opt)
+        names = proc.output_names(opt.program)
     # the directory is ours (new, empty, an earlier dry run's, or --force) and locked; stale
     # outputs of an earlier run are removed so they cannot pass for this run's
-    with RunDir(out_dir, output_names(opt.program), command="casp dryrun", option="--out", force=opt.force) as rd:
+    with RunDir(out_dir, names, command="casp dryrun", option="--out", force=opt.force) as rd:
         return _run_dryrun(cell, motion, rd.path, opt, progress, t_all, cell_file, motion_file)
 
 
 def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: float, cell_file=None, motion_file=None) -> DryRunResult:
-    from .engines.timing import (
-        PHASES,
-        DryRunTrajectory,
-        check_limits,
-        components_from_motion,
-        time_joint_path,
-    )
-    from .models.robot import robot_for_placement
-    from .outputs.export import (
-        KrlIO,
-        export_rows,
-        krl_program,
-        krl_tool,
-        monitoring_lines,
-        write_krl_program,
-        write_trajectory_csv,
-        write_trajectory_json,
-    )
-    from .placement.search import place
+    """The one orchestration: placement -> set-up plans -> the grip procedure of each until one
+    passes -> exports -> report -> simulation (and the report once more with it)."""
+    from .placement.search import _cached_robot
 
     res = DryRunResult(False, "", out)
     nums = res.numbers
-    nums["motion"] = motion.name
-    nums["cell"] = cell.name
-    nums["seed"] = opt.seed
-    nums["cell_file"], nums["motion_file"] = cell_file, motion_file
-    nums["options"] = {"safety": opt.safety, "margin_m": opt.margin, "snap": opt.snap, "prefer_xy": list(opt.prefer) if opt.prefer else None,
-                       "placement_file": opt.placement_file, "clear_distance_m": opt.clear_distance, "insert_speed_m_s": opt.insert_speed,
-                       "clamp_s": opt.clamp_s, "release_s": opt.release_s, "export_period_s": opt.export_period, "period_s": opt.period}
+    two = getattr(motion, "two_robot", None) is not None
+    nums.update({"motion": motion.name, "cell": cell.name, "seed": opt.seed})
+    if two:
+        nums["mode"] = motion.two_robot.mode
+        nums["options"] = {"safety": opt.safety, "margin_m": opt.margin, "clear_distance_m": opt.clear_distance,
+                           "insert_speed_m_s": opt.insert_speed, "clamp_s": opt.clamp_s, "release_s": opt.release_s,
+                           "period_s": opt.period, "export_period_s": opt.export_period}
+    else:
+        nums["cell_file"], nums["motion_file"] = cell_file, motion_file
+        nums["options"] = {"safety": opt.safety, "margin_m": opt.margin, "snap": opt.snap, "prefer_xy": list(opt.prefer) if opt.prefer else None,
+                           "placement_file": opt.placement_file, "clear_distance_m": opt.clear_distance, "insert_speed_m_s": opt.insert_speed,
+                           "clamp_s": opt.clamp_s, "release_s": opt.release_s, "export_period_s": opt.export_period, "period_s": opt.period}
+    t0 = time.perf_counter()
+    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
+    # 1. placement: the set-up plans, best first (one robot: each feasible candidate as the
+    # set-up with one robot)
+    placed = _placed_two(cell, motion, out, opt, res, progress) if two else _placed_one(cell, motion, out, opt, res, progress, robots)
+    stages = nums["stages_s"]
+    if placed is None:
+        return res
+    # 2. the grip procedure of each set-up plan until one passes
+    nums["rejected"] = []
+    chosen = None
+    for i, (plan, cand) in enumerate(placed):
+        tag = "best placement" if i == 0 else f"alternative {i}"
+        if cand is not None:
+            _say(progress,
+                 f"      {tag}: {cand.robot} {cand.branch}, start ({', '.join(f'{v:.3f}' for v in cand.T_base_start[:3, 3])}) m (base), "
+                 f"min margin {cand.min_margin:.3f} (A{cand.limiting_joint}), fixture at cell ({cand.fixture_point[0]:.3f}, {cand.fixture_point[1]:.3f}) m")
+        else:
+            _say(progress, f"      {tag}: " + ", ".join(f"{p.robot} {p.branch}" for p in plan.parts) + f", two-robot margin {plan.min_margin:.3f}")
+        _say(progress, f"[2/7] collision world ({tag}): the cell, every robot, the set-up's bodies ({', '.join(b.name for b in plan.bodies)}) ...")
+        att = proc.attempt(cell, motion, robots, plan, opt, progress)
+        if isinstance(att, str) and plan.mode == "opposed":
+            # no fixture: either robot can take the specimen by hand; the other inserts
+            _say(progress, f"      {att}; trying {plan.robots[1]} first (it takes the specimen by hand, {plan.robots[0]} inserts)")
+            alt = proc.attempt(cell, motion, robots, plan, opt, progress, order=plan.robots[::-1])
+            att = alt if not isinstance(alt, str) else f"{att}; {plan.robots[1]} first: {alt}"
+        if isinstance(att, str):
+            rec = {"candidate": tag, "reason": att}
+            if cand is not None:
+                rec.update({"robot": cand.robot, "branch": cand.branch, "start_xyz_base": [float(v) for v in cand.T_base_start[:3, 3]]})
+            nums["rejected"].append(rec)
+            _say(progress, f"      rejected: {att}")
+            continue
+        chosen = (plan, cand, att)
+        break
+    stages["dry_run" if two else "collision_load_planning"] = time.perf_counter() - t0 - stages["placement"]
+    if two:
+        pj = {"placement_search": nums.pop("_placement_search")}
+        if chosen is not None:
+            pj["two_robot_placement"] = chosen[0].to_json()
+        atomic_write_text(out / "placement.json", dumps_strict(pj, indent=1))
+        res.files["placement.json"] = out / "placement.json"
+    if chosen is None:
+        r0 = nums["rejected"][0]["reason"] if nums["rejected"] else "no candidate"
+        what = "two-robot dry run" if two else "dry run"
+        res.reason = f"none of the {len(placed)} feasible placements has a collision-free {what}; the best: {r0}"
+        if two:
+            write_two_robot_report(out, res, opt, placed[0][0], None)
+        else:
+            nums["placement"] = _placement_numbers(res.placement.best, res.placement, cell)
+            write_report(out, res, opt)
+        return res
+    plan, cand, att = chosen
+    if two:
+        return _finish_two(cell, motion, robots, plan, att, opt, res, progress, t_all)
+    return _finish_one(cell, motion, robots, plan, cand, att, opt, res, progress, t_all)
 
+
+def _placed_one(cell, motion, out: Path, opt: DryRunOptions, res: DryRunResult, progress, robots):
+    """The one-robot placement (``casp place``, or a ``placement.json`` of it), written to
+    ``placement.json``: ``[(SetupPlan with one robot, Candidate)]`` best first, or None (the
+    report says why)."""
+    from .placement.search import place
+    from .placement.world import to_setup_plan
+
+    nums = res.numbers
     # 1. placement
     _say(progress, f"[1/7] placement of {motion.name} in {cell.name} ...")
     t0 = time.perf_counter()
@@ -252,61 +306,62 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         pj["fixture_slot"] = slot_coordinates(cell, pr.best.fixture_point)
     atomic_write_text(out / "placement.json", dumps_strict(pj, indent=1))
     res.files["placement.json"] = out / "placement.json"
-    stages = nums["stages_s"] = {"placement": time.perf_counter() - t0}
+    nums["stages_s"] = {"placement": time.perf_counter() - t0}
     if not pr.feasible or pr.best is None:
         res.reason = f"no feasible placement: {pr.message or 'no start pose passes the feasibility check'}"
         nums["placement"] = {"feasible": False, "message": pr.message, "safety": pr.safety,
                              "suggestions": [s.to_json() for s in pr.suggestions],
                              "closest": pr.closest.to_json(with_path=False) if pr.closest is not None else None}
         write_report(out, res, opt)
-        return res
-    robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
-    comps = components_from_motion(motion)
+        return None
     cands = [pr.best] + [c for c in pr.alternatives if c.feasible]
-    nums["rejected"] = []
-    chosen = None
-    for i, cand in enumerate(cands):
-        tag = "best placement" if i == 0 else f"alternative {i}"
-        _say(
-            progress,
-            f"      {tag}: {cand.robot} {cand.branch}, start ({', '.join(f'{v:.3f}' for v in cand.T_base_start[:3, 3])}) m (base), "
-            f"min margin {cand.min_margin:.3f} (A{cand.limiting_joint}), fixture at cell ({cand.fixture_point[0]:.3f}, {cand.fixture_point[1]:.3f}) m",
-        )
-        _say(progress, f"[2/7] collision world ({tag}): cell, parked robots, fixture, specimen, open/closed jaw ...")
-        att = grip.attempt(cell, motion, robots, cand, comps, opt, progress)
-        if isinstance(att, str):
-            nums["rejected"].append({"candidate": tag, "robot": cand.robot, "branch": cand.branch,
-                                     "start_xyz_base": [float(v) for v in cand.T_base_start[:3, 3]], "reason": att})
-            _say(progress, f"      rejected: {att}")
-            continue
-        chosen = (cand, att)
-        break
-    if chosen is None:
-        r0 = nums["rejected"][0]["reason"] if nums["rejected"] else "no candidate"
-        res.reason = f"none of the {len(cands)} feasible placements has a collision-free dry run; the best: {r0}"
-        nums["placement"] = _placement_numbers(pr.best, pr, cell)
-        write_report(out, res, opt)
-        return res
-    cand, att = chosen
-    robot, fw, plans, lim = att["robot"], att["fw"], att["plans"], att["lim"]
-    cart = att["phases"]  # insert, clamp, load, release, depart
-    nums["placement"] = _placement_numbers(cand, pr, cell)
-    nums["collision"] = fw.info
-    nums["grip"] = att["grip"]
-    for k, pl in plans.items():
-        nums[k] = {
-            "waypoints": int(pl.path.shape[0]),
-            "length_rad": float(pl.length_rad),
-            "planning_s": float(pl.planning_s),
-            "validation_s": float(pl.validation_s),
-            "checks": int(pl.checks),
-            "planner": str(getattr(pl, "planner", opt.planner)),
-        }
+    return [(to_setup_plan(c, cell, motion, robots), c) for c in cands]
 
-    stages["collision_load_planning"] = time.perf_counter() - t0 - stages["placement"]
-    # of which, for the chosen candidate: the collision worlds, the load path's timing, the grip's
-    # other phases and their checks, OMPL planning (rejected candidates make up the rest)
-    stages.update({f"attempt_{k}": v for k, v in att["stages"].items()})
+
+def _placed_two(cell, motion, out: Path, opt: DryRunOptions, res: DryRunResult, progress):
+    """The two-robot placement of the motion's mode: ``[(SetupPlan, None)]`` best first, or
+    None (``placement.json`` and the report say why)."""
+    nums = res.numbers
+    _say(progress, f"[1/7] two-robot placement ({motion.two_robot.mode}) of {motion.name} in {cell.name} ...")
+    t0 = time.perf_counter()
+    plans, pjson, msg = _place(cell, motion, opt)
+    nums["stages_s"] = {"placement": time.perf_counter() - t0}
+    nums["placement_message"] = msg
+    if not plans:
+        atomic_write_text(out / "placement.json", dumps_strict({"placement_search": pjson}, indent=1))
+        res.files["placement.json"] = out / "placement.json"
+        res.reason = f"no feasible two-robot placement: {msg or 'none found'}"
+        nums["rejected"] = []
+        write_two_robot_report(out, res, opt, None, None)
+        return None
+    nums["_placement_search"] = pjson  # written with the chosen plan (placement.json)
+    return [(p, None) for p in plans]
+
+
+def _finish_one(cell, motion, robots, plan, cand, att, opt, res, progress, t_all) -> DryRunResult:
+    """One robot: the report's numbers, heatmap, set-up sheet, exports, preview, report, simulation."""
+    from .outputs.export import (
+        KrlIO,
+        export_rows,
+        krl_program,
+        krl_tool,
+        monitoring_lines,
+        write_krl_program,
+        write_trajectory_csv,
+        write_trajectory_json,
+    )
+
+    out, nums = res.out_dir, res.numbers
+    pr = res.placement
+    stages = nums["stages_s"]
+    name = cand.robot
+    robot = robots[name]
+    traj = att["trajs"][name]
+    nums["placement"] = _placement_numbers(cand, pr, cell)
+    nums.update({k: v for k, v in att["numbers"].items() if k != "attempt_stages_s"})
+    # of which, for the chosen candidate: the collision world, the grip's timing and checks,
+    # planning, clock and numbers (rejected candidates make up the rest)
+    stages.update({f"attempt_{k}": v for k, v in att["numbers"]["attempt_stages_s"].items()})
     t1 = time.perf_counter()
     _say(progress, "[5/7] heatmap of the start slice ...")
     nums["heatmap"] = write_heatmap(out / "heatmap.png", robot, cand, cell, step=opt.heatmap_step)
@@ -319,65 +374,28 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
     res.files.update({k: sheet[k] for k in ("setup.png", "setup.pdf")})
     stages["setup_sheet"] = time.perf_counter() - t1
 
-    # timing and its checks
+    # timing and its checks (the procedure's), the rows the trajectory files write
     t1 = time.perf_counter()
     _say(progress, "[6/7] timing, limit checks and clearances ...")
-    app = time_joint_path(plans["approach"].path, lim, "approach")
-    ret = time_joint_path(plans["retreat"].path, lim, "retreat")
-    phases = [app, *cart, ret]
-    assert [p.phase for p in phases] == list(PHASES)
-    traj = DryRunTrajectory.concat(phases)
     res.trajectory = traj
     rows = export_rows(traj, opt.export_period)
     written = traj.phase[rows]
-    problems = []
-    for ph in phases:
-        rep = check_limits(robot, ph, lim)
-        Tq = robot.fk(ph.q, check=False)
-        d = nums.setdefault(ph.phase, {})
-        d.update(
-            {
-                "duration_s": ph.duration,
-                "samples": int(np.count_nonzero(written == ph.phase)),
-                "samples_timed": int(np.count_nonzero(traj.phase == ph.phase)),
-                "kind": ph.kind,
-                "jaw": ph.jaw,
-                "max_velocity_ratio": float(rep.velocity_ratio.max()),
-                "max_acceleration_ratio": float(rep.acceleration_ratio.max()),
-                "tcp_path_m": float(np.linalg.norm(np.diff(Tq[:, :3, 3], axis=0), axis=1).sum()),
-                "joint_path_rad": ph.path_length_rad,
-            }
-        )
-        if ph.speed is not None:
-            d["speed_m_s"] = ph.speed
-        if ph.angular_speed is not None:
-            d["angular_speed_rad_s"] = ph.angular_speed
-        if rep.speed_error is not None:
-            d["speed_error"] = rep.speed_error
-        problems += list(rep.messages)
-    for k in ("approach", "retreat"):
-        nums[k]["clearance"] = _clearance(fw.free, cand.robot, densify(plans[k].path), _objects(fw, robots, cand.robot, None))
-    for k, c in att["clearance"].items():
-        nums[k]["clearance"] = c
-    for k in PHASES:
-        c = nums[k].get("clearance") or {}
-        if c.get("violations"):
-            kk, pairs = c["violations"][0]
-            problems.append(f"{k}: closer than {opt.margin:g} m at check {kk}: {', '.join(f'{a}-{b}' for a, b in pairs)}")
-    nums["total_s"] = traj.duration()
+    for ph in traj.phases:
+        nums[ph.phase]["samples"] = int(np.count_nonzero(written == ph.phase))
+    problems = list(att["problems"])
     nums["samples"] = int(rows.size)
-    nums["samples_timed"] = int(traj.t.size)
 
     # exports
     stages["timing_checks_clearance"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     _say(progress, "[7/7] exports: trajectory CSV/JSON, KRL, preview.html, report.md ...")
-    load = cart[2]
-    tcp_line = [cell.base_to_cell(cand.robot, p).tolist() for p in robot.fk(load.q[:: max(1, load.q.shape[0] // 100)], check=False)[:, :3, 3]]
-    scene = _scene(cell, cand, motion, robots, fw.fixture, fw.specimen, tcp_line)
-    scene["jaw"] = fw.info.get("jaw")
+    load = att["grip"][name]["load"]
+    tcp_line = [cell.base_to_cell(name, p).tolist() for p in robot.fk(load.q[:: max(1, load.q.shape[0] // 100)], check=False)[:, :3, 3]]
+    sp = nums["collision"]["specimen"]
+    scene = _scene(cell, cand, motion, robots, plan.fixture, (sp["p0"], sp["p1"], sp["diameter_m"] / 2), tcp_line)
+    scene["jaw"] = nums["collision"]["jaw"]
     meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner, "scene": scene,
-            "grip": att["grip"],
+            "grip": nums["grip"],
             "cell_file": str(Path(cell.source).resolve()) if cell.source else None,
             "motion_file": str(Path(motion.source).resolve()) if motion.source else None}
     res.meta = meta
@@ -392,7 +410,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         f"Start TCP (base) {', '.join(f'{1000 * v:.1f}' for v in cand.T_base_start[:3, 3])} mm; planner {opt.planner}, seed {opt.seed}",
         "Grip: approach to the pre-position, insertion, clamp, load, release, departure, retreat (trajectory.csv phases)",
     ]
-    if len(comps) > 1:
+    if len(plan.loads[0].components) > 1:
         header.append("Superimposed load paths: LIN segments of the combined motion at the test speeds (docs/dryrun.md)")
     # the KRL program from the timed phases (export.krl_program: PTP waypoints, the insertion and
     # departure as LIN, jaw commands, the load segments); C_PTP clearances in the approach world
@@ -402,7 +420,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         base_name="the cell frame (clamping field corner, x along its length, z up)",
         tool=krl_tool(robot, cell.robot(cand.robot).tool.name), monitoring=monitoring_lines(motion),
         tool_no=opt.krl_tool_no, base_no=opt.krl_base_no, io=KrlIO(*opt.krl_io), margin=opt.margin,
-        clearance={k: c for k in ("approach", "retreat") if (c := segment_clearances(fw.free, cand.robot, plans[k].path)) is not None},
+        clearance=dict(att["ptp_clearance"].get(name, {})),
     )
     src, dat = write_krl_program(out, prog)
     res.files[src.name] = src
@@ -468,19 +486,8 @@ def _place(cell, motion, opt: DryRunOptions):
     return [mod.to_placement(c, cell, motion) for c in cands], js, getattr(res, "message", "")
 
 
-def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, progress=print) -> DryRunResult:
-    """The two-robot dry run of ``motion`` (with a ``two_robot`` block) in ``cell``, written
-    into ``out_dir`` (:class:`casp_twin.outputs.files.RunDir` rules as the one-robot dry run).
-    ``ok`` (GO) only when the placement is feasible, both robots' every phase keeps the
-    clearance at common instants, and every timing check holds; else ``reason`` (NO-GO).
-    ``placement`` is the chosen :class:`SetupPlan`, ``trajectory`` a dict robot name ->
-    :class:`casp_twin.engines.timing.DryRunTrajectory` (both on one clock)."""
-    from .models.cell import load_cell
-    from .models.motion import load_motion
-    from .outputs.files import RunDir
-
-    opt = options or DryRunOptions()
-    check_options(opt)
+def _check_two_robot(cell, motion, opt: DryRunOptions) -> None:
+    """Options and inputs a two-robot motion cannot take (InputError naming them)."""
     if opt.robot is not None:
         raise InputError("--robot does not apply to a two-robot motion (both robots are used)")
     if opt.placement_file is not None:
@@ -491,66 +498,14 @@ def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = 
     if len(opt.program) + len("_robot_1") > 24:
         raise InputError(f"--program {opt.program!r}: a two-robot run writes {opt.program}_robot_1 and _robot_2, "
                          f"{len(opt.program) + 8} characters; KRL allows 24 (use at most 16)")
-    t_all = time.perf_counter()
-    if isinstance(cell, (str, Path)):
-        cell = load_cell(cell)
-    if isinstance(motion, (str, Path)):
-        motion = load_motion(motion)
-    if getattr(motion, "two_robot", None) is None:
-        raise InputError(f"{motion.source or motion.name}: has no two_robot block; use casp_twin.dryrun.run_dryrun")
     if len(cell.robot_names) < 2:
         raise InputError(f"{cell.source or cell.name}: a two-robot motion needs a cell with two robots, it has {len(cell.robot_names)}")
-    with RunDir(out_dir, proc2.output_names(opt.program), command="casp dryrun", option="--out", force=opt.force) as rd:
-        return _run_two_robot(cell, motion, rd.path, opt, progress, t_all)
 
 
-def _run_two_robot(cell, motion, out: Path, opt: DryRunOptions, progress, t_all) -> DryRunResult:
-    from .placement.search import _cached_robot
-
-    res = DryRunResult(False, "", out)
-    nums = res.numbers
-    nums.update({"motion": motion.name, "cell": cell.name, "seed": opt.seed, "mode": motion.two_robot.mode,
-                 "options": {"safety": opt.safety, "margin_m": opt.margin, "clear_distance_m": opt.clear_distance,
-                             "insert_speed_m_s": opt.insert_speed, "clamp_s": opt.clamp_s, "release_s": opt.release_s,
-                             "period_s": opt.period, "export_period_s": opt.export_period}})
-    _say(progress, f"[1/6] two-robot placement ({motion.two_robot.mode}) of {motion.name} in {cell.name} ...")
-    t0 = time.perf_counter()
-    plans, pjson, msg = _place(cell, motion, opt)
-    stages = nums["stages_s"] = {"placement": time.perf_counter() - t0}
-    nums["placement_message"] = msg
-    robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    chosen, rejected = None, []
-    for i, plan in enumerate(plans):
-        tag = "best placement" if i == 0 else f"alternative {i}"
-        _say(progress, f"      {tag}: " + ", ".join(f"{p.robot} {p.branch}" for p in plan.parts) + f", two-robot margin {plan.min_margin:.3f}")
-        att = proc2.attempt(cell, motion, robots, plan, opt, progress)
-        if isinstance(att, str) and plan.mode == "opposed":
-            # no fixture: either robot can take the specimen by hand; the other inserts
-            _say(progress, f"      {att}; trying {plan.robots[1]} first (it takes the specimen by hand, {plan.robots[0]} inserts)")
-            alt = proc2.attempt(cell, motion, robots, plan, opt, progress, order=plan.robots[::-1])
-            att = alt if not isinstance(alt, str) else f"{att}; {plan.robots[1]} first: {alt}"
-        if isinstance(att, str):
-            rejected.append({"candidate": tag, "reason": att})
-            _say(progress, f"      rejected: {att}")
-            continue
-        chosen = (plan, att)
-        break
-    nums["rejected"] = rejected
-    stages["dry_run"] = time.perf_counter() - t0 - stages["placement"]
-    pj = {"placement_search": pjson}
-    if chosen is not None:
-        pj["two_robot_placement"] = chosen[0].to_json()
-    atomic_write_text(out / "placement.json", dumps_strict(pj, indent=1))
-    res.files["placement.json"] = out / "placement.json"
-    if not plans:
-        res.reason = f"no feasible two-robot placement: {msg or 'none found'}"
-        write_two_robot_report(out, res, opt, None, None)
-        return res
-    if chosen is None:
-        res.reason = f"none of the {len(plans)} feasible placements has a collision-free two-robot dry run; the best: {rejected[0]['reason']}"
-        write_two_robot_report(out, res, opt, plans[0], None)
-        return res
-    plan, att = chosen
+def _finish_two(cell, motion, robots, plan, att, opt, res, progress, t_all) -> DryRunResult:
+    """Two robots: the report's numbers, exports, report, simulation and preview, report again."""
+    out, nums = res.out_dir, res.numbers
+    stages = nums["stages_s"]
     res.placement = plan
     trajs, sync = att["trajs"], att["sync"]
     res.trajectory = trajs
@@ -558,7 +513,7 @@ def _run_two_robot(cell, motion, out: Path, opt: DryRunOptions, progress, t_all)
     problems = list(att["problems"])
     # exports
     t1 = time.perf_counter()
-    _say(progress, "[6/6] exports: both trajectories (CSV, JSON), both KRL programs, set-up sheet, report.md" + ("" if opt.simulate else ", preview.html") + " ...")
+    _say(progress, "[7/7] exports: both trajectories (CSV, JSON), both KRL programs, set-up sheet, report.md" + ("" if opt.simulate else ", preview.html") + " ...")
     files = _exports(out, cell, motion, robots, plan, trajs, sync, opt, att)
     res.files.update(files)
     stages["exports"] = time.perf_counter() - t1

@@ -1,4 +1,4 @@
-"""The two-robot dry run (casp_twin/procedure/two_robot.py): one clock, sync order, the dense
+"""The two-robot dry run (casp_twin/procedure/run.py): one clock, sync order, the dense
 independent (PyBullet) check of both returned trajectories, the CLI.
 
 One small two-robot dry run of the shared 60 kN pull (the session's placement; the load path
@@ -29,7 +29,7 @@ def run(shared_placement):
     from casp_twin.dryrun import DryRunOptions
     from casp_twin.placement.search import _cached_robot
     from casp_twin.placement.shared import to_placement
-    from casp_twin.procedure import two_robot as cd
+    from casp_twin.procedure import run as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)
@@ -72,7 +72,7 @@ def test_one_clock_and_waits_hold(run):
 
 
 def _runs(labels):
-    from casp_twin.procedure.two_robot import _runs as r
+    from casp_twin.procedure.scene import runs as r
 
     return r(labels)
 
@@ -175,7 +175,7 @@ def test_dense_independent_pybullet_check(run):
 
 
 def _closed(tr, k):
-    from casp_twin.procedure.two_robot import _jaw_at
+    from casp_twin.procedure.scene import jaw_at as _jaw_at
 
     return _jaw_at(tr, k) == "closed"
 
@@ -256,7 +256,7 @@ def test_scene_allowances_absent_and_engaged(run):
     """A body both absent (not handed in yet) and gripped: the jaw's allowance survives the
     body's return, and an absent body stays allowed for the whole robot when the jaw lets go;
     a carried body follows its robot's TCP (re-posed in FCL: the distance changes)."""
-    from casp_twin.procedure.two_robot import _Scene
+    from casp_twin.procedure.scene import Scene as _Scene
 
     sc = _Scene(run["cell"], run["robots"], run["plan"], MARGIN)
     w, jaw = sc.world, sc.jaw_link["robot_1"]
@@ -299,7 +299,7 @@ def test_concurrent_approach_is_opt_in_and_checked(shared_placement):
     from casp_twin.models.motion import load_motion
     from casp_twin.placement.search import _cached_robot
     from casp_twin.placement.shared import to_placement
-    from casp_twin.procedure import two_robot as cd
+    from casp_twin.procedure import run as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)

@@ -1,17 +1,16 @@
-"""The grip procedure of one robot on a fixture-clamped specimen: the collision world of the
-set-up, the insertion line into the open jaw, clamp, the load path at the test velocity,
-release, departure and the planned approach and retreat, each phase checked against the
-clearance (the open jaw around the specimen by its own rule), and the clearance tables."""
+"""One robot's grip in a set-up of any number of robots: the insertion line into the open jaw
+(:func:`insertion_line`), its timed phases (:func:`grip_phases`: pre-position, insertion,
+clamp, the load on the common clock, release, departure), the open-jaw rule
+(:func:`open_jaw_check`), and the clearance helpers the procedure and the report use
+(:func:`densify`, :func:`clearance`, :func:`segment_clearances` for the KRL's C_PTP)."""
 
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
 from ..errors import InfeasibleError
-from ..models.poses import pose_dict
 
 
 def _say(progress, msg: str) -> None:
@@ -43,7 +42,7 @@ def segment_clearances(world, name: str, path, max_step: float = math.radians(1.
     return [min(world.check(name, q).min_distance for q in densify(P[k : k + 2], max_step)) for k in range(P.shape[0] - 1)]
 
 
-def _clearance(world, name: str, Q, objects: dict | None = None, n_objects: int = 60) -> dict:
+def clearance(world, name: str, Q, objects: dict | None = None, n_objects: int = 60) -> dict:
     """Every configuration of ``Q`` checked against the world's clearance (self pairs included;
     the fast yes/no path, the full report only where it fails), and the closest approaches.
 
@@ -77,14 +76,6 @@ def _clearance(world, name: str, Q, objects: dict | None = None, n_objects: int 
             "per_object_samples": int(idx.size)}
 
 
-def _objects(fw, robots, name, jaw_skip) -> dict:
-    """Other bodies to measure the closest approach to: name -> links of the moving robot to
-    leave out (``jaw_skip``: the jaw link against the specimen, while it holds it)."""
-    objs = {n: () for n in robots if n != name}
-    objs.update({"field": (), "fixture_0": (), "specimen_0": (jaw_skip,) if jaw_skip else ()})
-    return objs
-
-
 def insertion_line(robot, T0, q0, branch: str, length: float, speed: float, lim, axis: str):
     """The insertion along the tool axis into the open jaw: from the pre-position ``length``
     [m] back along TCP z of the clamping pose ``T0 (4, 4)`` (base frame; ``q0`` its
@@ -115,126 +106,90 @@ def insertion_line(robot, T0, q0, branch: str, length: float, speed: float, lim,
     return T_pre, q_pre, ins
 
 
-def attempt(cell, motion, robots, cand, comps, opt, progress):
-    """Collision world, the grip phases, their clearances and the planning of approach and
-    retreat for one placement candidate: a dict of the pieces, or the reason (str) it cannot
-    be used."""
-    from ..engines.planning import plan_joint_path
-    from ..engines.timing import TimingLimits, hold_phase, time_motion, time_tcp_line
-    from ..errors import PlanningError
-    from ..placement.world import fixture_world, jaw_specimen_check
 
-    robot = robots[cand.robot]
-    name = cand.robot
-    lim = TimingLimits.for_robot(robot, velocity_scale=opt.velocity_scale, period=opt.period)
-    t_w = time.perf_counter()
-    fw = fixture_world(cell, robots, motion, cand, margin=opt.margin, free=True)
-    st = {"world": time.perf_counter() - t_w}
-    world, jaw = fw.world, fw.jaw
-    radius = float(fw.specimen[2])
+def grip_phases(sc, name: str, lim, opt, profile, handed_in: bool, tag: str = ""):
+    """Robot ``name``'s grip of a set-up (``sc``: its :class:`casp_twin.procedure.scene.Scene`):
+    the pre-position on its grip's axis (the jaw's mouth ``opt.clear_distance`` beyond the
+    grip's end, which the jaw reaches first), the insertion along its tool axis, the clamp, the
+    load on the common ``profile`` (:func:`casp_twin.engines.timing.motion_profile`), the release
+    and the departure (timed), or the reason (str, ``tag`` in front) it cannot. ``handed_in``:
+    the operator hands the grip into the open jaw at the clamping pose (no insertion) and takes
+    it out again after the release (no departure). Returns ``{"q_pre", "insert" (None when
+    handed in), "clamp", "load", "release", "depart" (None when handed in),
+    "insert_length_m", "T_pre", "stroke_m"}``."""
+    from ..engines.timing import hold_phase, time_motion, time_tcp_line
+
+    robot = sc.robots[name]
+    part = sc.plan.part(name)
+    load = sc.plan.loads[sc.names.index(name)]
+    T0 = np.asarray(part.T_base_start, dtype=float)
+    q0 = np.asarray(part.q_start, dtype=float)
+    jaw = sc.jaw[name]
+    g = sc.grip[name]
+    stroke = None
     if jaw is not None:
         try:
-            stroke = jaw.stroke(radius)
+            stroke = jaw.stroke(g.radius)
         except InfeasibleError as e:
-            return str(e)
-    rep = world.check(name, cand.q_start)
-    if not rep.ok:
-        return f"the clamping configuration is closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in rep.pairs)}"
-    jaw_link = f"{name}/{jaw.link}" if jaw is not None else fw.allowed
-    T_cb = cell.T_cell_base(name)
-    home = np.asarray(robot.home, dtype=float)
-    clear, grip_checks, plans = {}, {}, {}
-
-    def open_jaw_checks(ph):
-        """The open jaw around the specimen: everything but the jaw keeps the margin; the jaw
-        does not touch the specimen and the axis stays inside its opening (None: fine)."""
-        Q = ph.q if ph.kind != "hold" else ph.q[:1]
-        c = _clearance(world, name, Q, _objects(fw, robots, name, jaw_link), n_objects=30)
-        clear[ph.phase] = c
-        if c["violations"]:
-            k, pairs = c["violations"][0]
-            return f"{ph.phase}: closer than {opt.margin:g} m at sample {k}: {', '.join(f'{a}-{b}' for a, b in pairs)}"
-        jc = jaw_specimen_check(fw, name, robot, Q, T_cb, n_distance=40)
-        grip_checks[ph.phase] = jc
-        if jc["touch"]:
-            return f"{ph.phase}: the open jaw touches the specimen (sample {jc['at']})"
-        if not jc["inside"]:
-            return (f"{ph.phase}: the specimen's axis leaves the open jaw's opening ({1000 * max(jc['offset_m']):.1f} mm off the middle, "
-                    f"{1000 * min(jc['offset_allowed_m']):.1f} mm allowed)")
-        return None
-
-    # the insertion: from the pre-position on the jaw's axis (TCP z, into the specimen), the
-    # jaw's mouth clear_distance beyond the specimen's gripped end, straight to the clamp pose;
-    # checked and the approach planned before the (long) load path is timed, so a candidate
-    # that cannot be reached is dropped early
-    _say(progress, "[3/7] the grip: insertion line to the clamping pose, approach home -> pre-position "
-                   f"({opt.planner}, seed {opt.seed}) ...")
-    T0 = np.asarray(cand.T_base_start, dtype=float)
-    depth = jaw.depth if jaw is not None else 0.0
-    ins_len = depth + fw.grip_end + opt.clear_distance
-    line = insertion_line(robot, T0, cand.q_start, cand.branch, ins_len, opt.insert_speed, lim, "the specimen's axis")
-    if isinstance(line, str):
-        return line
-    T_pre, q_pre, ins = line
-    why = open_jaw_checks(ins)
-    if why:
-        return why
+            return f"{tag}{e}"
+    # how far the grip's end lies behind the TCP along the tool axis: as the set-up states it
+    # where it does (the one-robot set-up: the number its specimen was built from), else from
+    # the grip cylinder's end
+    grip_end = sc.plan.info.get("specimen_end_behind_tcp_m") if len(sc.names) == 1 else None
+    if grip_end is None:
+        Tc = sc.T_cb[name] @ T0
+        grip_end = float((Tc[:3, 3] - np.asarray(g.p1)) @ Tc[:3, 2])
+    ins_len = (jaw.depth if jaw is not None else 0.0) + max(0.0, grip_end) + opt.clear_distance
+    out = {"insert_length_m": ins_len, "stroke_m": stroke}
+    if handed_in:
+        out["q_pre"], out["insert"], out["T_pre"] = q0, None, T0
+    else:
+        axis = "the specimen's axis" if sc.plan.body(g.body).role == "specimen" else "its tool axis"
+        line = insertion_line(robot, T0, q0, part.branch, ins_len, opt.insert_speed, lim, axis)
+        if isinstance(line, str):
+            return f"{tag}{line}"
+        T_pre, q_pre, ins = line
+        out.update(q_pre=q_pre, insert=ins, T_pre=T_pre)
+    out["clamp"] = hold_phase(q0, T0, opt.clamp_s, lim.period, "clamp")
     try:
-        t_p = time.perf_counter()
-        plans["approach"] = plan_joint_path(fw.free, name, home, q_pre, seed=opt.seed, time_limit=opt.time_limit, planner=opt.planner)
-        st["planning"] = time.perf_counter() - t_p
-    except PlanningError as e:
-        return f"planning: {e}"
-    _say(progress, "[4/7] the grip: load path at the test velocity (IK on the branch), departure line, retreat -> home ...")
-    try:
-        t_l = time.perf_counter()
-        load = time_motion(robot, cand.T_base_start, cand.q_start, cand.branch, comps, lim)
-        st["load_timing"] = time.perf_counter() - t_l
+        ld = time_motion(robot, T0, q0, part.branch, list(load.components), lim, profile=profile, pivot=load.pivot_base)
     except InfeasibleError as e:
-        return f"load path: {e}"
-    q_end = load.q[-1]
-    lc = _clearance(world, name, densify(load.q[:: max(1, load.q.shape[0] // 200)].tolist() + [q_end.tolist()]),
-                    _objects(fw, robots, name, jaw_link), n_objects=20)
-    if lc["violations"]:
-        k, pairs = lc["violations"][0]
-        return f"the load path comes closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in pairs)}"
-    clear["load"] = lc
-    clear["clamp"] = _clearance(world, name, cand.q_start[None], _objects(fw, robots, name, jaw_link), n_objects=1)
-    T_end = np.asarray(load.T_end, dtype=float)
-    z1 = T_end[:3, 2]
+        return f"{tag}load path: {e}"
+    out["load"] = ld
+    T_end = np.asarray(ld.T_end, dtype=float)
+    out["release"] = hold_phase(ld.q[-1], T_end, opt.release_s, lim.period, "release")
+    if handed_in:  # the operator, who secures the part, takes the specimen out of the open jaw
+        out["depart"] = None
+        return out
     try:
-        dep = time_tcp_line(robot, T_end, q_end, cand.branch, -z1, ins_len, opt.insert_speed, lim, "depart")
+        out["depart"] = time_tcp_line(robot, T_end, ld.q[-1], part.branch, -T_end[:3, 2], ins_len, opt.insert_speed, lim, "depart")
     except InfeasibleError as e:
-        return str(e)
-    clamp = hold_phase(cand.q_start, T0, opt.clamp_s, lim.period, "clamp")
-    release = hold_phase(q_end, T_end, opt.release_s, lim.period, "release")
-    for ph in (release, dep):
-        why = open_jaw_checks(ph)
-        if why:
-            return why
-    try:
-        t_p = time.perf_counter()
-        plans["retreat"] = plan_joint_path(fw.free, name, dep.q[-1], home, seed=opt.seed + 1, time_limit=opt.time_limit, planner=opt.planner)
-        st["planning"] += time.perf_counter() - t_p
-    except PlanningError as e:
-        return f"planning: {e}"
-    for k, pl in plans.items():
-        how = getattr(pl, "planner", opt.planner)
-        how = "the straight joint segment is free" if how == "direct" else how
-        _say(progress, f"      {k}: {pl.path.shape[0]} waypoints, {pl.length_rad:.3f} rad, planned in {pl.planning_s:.3f} s ({how})")
-    grip_info = {
-        "jaw": fw.info.get("jaw"),
-        "jaw_stroke_m": stroke if jaw is not None else None,
-        "insert_length_m": ins_len,
-        "clear_distance_m": opt.clear_distance,
-        "insert_speed_m_s": opt.insert_speed,
-        "clamp_s": clamp.duration,
-        "release_s": release.duration,
-        "pre_position_base": pose_dict(T_pre),
-        "q_pre_deg": _deg(q_pre),
-        "depart_end_base": pose_dict(dep.T_end),
-        "open_jaw_checks": grip_checks,
-    }
-    st["grip_checks"] = time.perf_counter() - t_w - sum(st.values())
-    return {"robot": robot, "fw": fw, "plans": plans, "lim": lim, "phases": [ins, clamp, load, release, dep], "stages": st,
-            "clearance": clear, "grip": grip_info}
+        return f"{tag}{e}"
+    return out
+
+
+def open_jaw_check(sc, name: str, ph, margin: float, tag: str = "") -> tuple[str | None, dict | None]:
+    """Robot ``name``'s insertion, release or departure ``ph`` with its jaw open around its
+    grip, in the scene's current state (the other robots standing where they are): everything
+    but the jaw keeps the ``margin`` [m], the open jaw does not touch its grip and the grip's
+    axis stays inside the jaw's opening (:func:`casp_twin.placement.world.jaw_cylinder_check`).
+    Returns ``(why or None, the jaw check's numbers)``."""
+    from ..placement.world import jaw_cylinder_check
+
+    sc.engage(name, True)
+    w = sc.world
+    Q = ph.q if ph.kind != "hold" else ph.q[:1]
+    ok = w.valid_many(name, Q)
+    if not ok.all():
+        k = int(np.argmin(ok))
+        rep = w.check(name, Q[k])
+        if not rep.ok:
+            return f"{tag}{ph.phase}: closer than {margin:g} m at sample {k}: {', '.join(f'{a}-{b}' for a, b in rep.pairs)}", None
+    g = sc.grip[name]
+    jc = jaw_cylinder_check(w, sc.jaw[name], name, sc.robots[name], Q, sc.T_cb[name], sc.grip_cylinder(name), g.body, n_distance=40)
+    if jc["touch"]:
+        return f"{tag}{ph.phase}: the open jaw touches its grip ({g.body}) at sample {jc['at']}", jc
+    if not jc["inside"]:
+        return (f"{tag}{ph.phase}: the grip's axis leaves the open jaw's opening ({1000 * max(jc['offset_m']):.1f} mm off the middle, "
+                f"{1000 * min(jc['offset_allowed_m']):.1f} mm allowed)"), jc
+    return None, jc
