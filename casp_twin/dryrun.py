@@ -197,7 +197,9 @@ def run_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, prog
     names = output_names(opt.program)
     if getattr(motion, "two_robot", None) is not None:  # a set-up of two robots
         _check_two_robot(cell, motion, opt)
-        names = proc.output_names(opt.program)
+        from .models.setup import ROBOTS
+
+        names = output_names(opt.program, ROBOTS)
     # the directory is ours (new, empty, an earlier dry run's, or --force) and locked; stale
     # outputs of an earlier run are removed so they cannot pass for this run's
     with RunDir(out_dir, names, command="casp dryrun", option="--out", force=opt.force) as rd:

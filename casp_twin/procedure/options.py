@@ -121,9 +121,17 @@ class DryRunResult:
     meta: dict | None = None  # the ``meta`` block of trajectory.json
 
 
-def output_names(program: str = DEFAULT_PROGRAM) -> tuple[str, ...]:
-    """Every file a dry run may write into its directory."""
-    return OUTPUT_FILES + ("simulation.csv", "simulation.json", "force_displacement.png", f"{program}.src", f"{program}.dat")
+def output_names(program: str = DEFAULT_PROGRAM, robots: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """Every file a dry run may write into its directory: one robot (``robots`` None) its
+    trajectory files and ``NAME.src`` / ``.dat``; several robots one of each per robot
+    (``trajectory_<robot>.csv``, ``NAME_<robot>.src``, ...)."""
+    if robots is None:
+        return OUTPUT_FILES + ("simulation.csv", "simulation.json", "force_displacement.png", f"{program}.src", f"{program}.dat")
+    per = []
+    for r in robots:
+        per += [f"trajectory_{r}.csv", f"trajectory_{r}.json", f"{program}_{r}.src", f"{program}_{r}.dat"]
+    return ("placement.json", "report.md", "preview.html", "setup.png", "setup.pdf", "simulation.csv", "simulation.json",
+            "force_displacement.png", *per)
 
 
 #: the planner seed range (the retreat uses seed + 1; OMPL takes an unsigned 64-bit seed)

@@ -44,20 +44,11 @@ from .options import DryRunOptions
 from .scene import Scene, fk1, runs, state_at
 from .sync import sync_check
 
-__all__ = ["SYNC_NAMES", "attempt", "output_names"]
+__all__ = ["SYNC_NAMES", "attempt"]
 
 #: load-phase checks: at least this many, the load point moving at most 1 mm between them
 LOAD_CHECKS_MIN, LOAD_CHECKS_MAX, LOAD_CHECK_STEP = 100, 400, 0.001
 SYNC_NAMES = ("SYNC_SPECIMEN_IN", "SYNC_R1_CLAMPED", "SYNC_LOAD_START", "SYNC_LOAD_END", "SYNC_R2_CLEAR")
-
-
-def output_names(program: str) -> tuple[str, ...]:
-    """Every file a two-robot dry run may write into its directory."""
-    per = []
-    for r in ("robot_1", "robot_2"):
-        per += [f"trajectory_{r}.csv", f"trajectory_{r}.json", f"{program}_{r}.src", f"{program}_{r}.dat"]
-    return ("placement.json", "report.md", "preview.html", "setup.png", "setup.pdf", "simulation.csv", "simulation.json",
-            "force_displacement.png", *per)
 
 
 def _wait(robot, q, n: int, lim, jaw: str):
