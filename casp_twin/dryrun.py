@@ -246,7 +246,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
             _say(progress, f"      {tag}: " + ", ".join(f"{p.robot} {p.branch}" for p in plan.parts) + f", two-robot margin {plan.min_margin:.3f}")
         _say(progress, f"[2/7] collision world ({tag}): the cell, every robot, the set-up's bodies ({', '.join(b.name for b in plan.bodies)}) ...")
         att = proc.attempt(cell, motion, robots, plan, opt, progress)
-        if isinstance(att, str) and plan.mode == "opposed":
+        if isinstance(att, str) and plan.fixture is None:
             # no fixture: either robot can take the specimen by hand; the other inserts
             _say(progress, f"      {att}; trying {plan.robots[1]} first (it takes the specimen by hand, {plan.robots[0]} inserts)")
             alt = proc.attempt(cell, motion, robots, plan, opt, progress, order=plan.robots[::-1])

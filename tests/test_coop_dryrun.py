@@ -77,6 +77,19 @@ def _runs(labels):
     return r(labels)
 
 
+def test_order_as_data(run):
+    """The robots grip in order and leave in reverse: robot_1 plans its approach beside
+    robot_2 at home (seed 0), robot_2 beside robot_1 clamped (seed 2); robot_2 retreats first
+    (seed 3) beside robot_1 holding, robot_1 last (seed 1); who waits at each sync point."""
+    assert {k: p.seed for k, p in run["plans"].items()} == {
+        ("robot_1", "approach"): 0, ("robot_2", "approach"): 2, ("robot_2", "retreat"): 3, ("robot_1", "retreat"): 1}
+    a, b = (run["trajs"][n] for n in ("robot_1", "robot_2"))
+    assert a.t[np.flatnonzero(a.phase == "retreat")[0]] >= b.t[np.flatnonzero(b.phase == "retreat")[-1]] - 1e-9
+    assert {s.name: s.waits for s in run["sync"]} == {
+        "SYNC_R1_CLAMPED": ("robot_2",), "SYNC_LOAD_START": ("robot_1", "robot_2"),
+        "SYNC_LOAD_END": ("robot_1", "robot_2"), "SYNC_R2_CLEAR": ("robot_1",)}
+
+
 def test_sync_order(run):
     """robot_2 never inserts before SYNC_R1_CLAMPED (robot_1's clamp has ended); the load
     starts on both at SYNC_LOAD_START and runs on the same samples; robot_2 is home at

@@ -77,7 +77,7 @@ def attempt(cell, motion, robots, plan: SetupPlan, opt: DryRunOptions, progress,
 
     Returns ``{"trajs": {robot: DryRunTrajectory} on one clock, "sync": [SyncPoint] (none for
     one robot), "numbers", "problems", "plans": {(robot, "approach" | "retreat"): PlanResult},
-    "scene", "grip": {robot: grip phases}, "phases": {robot: [TimedPhase]}, "segments",
+    "scene", "grip": {robot: grip phases (:func:`casp_twin.procedure.grip.grip_phases`)}, "segments",
     "ptp_clearance": {robot: {"approach" | "retreat": [m]}}, "lim": {robot: TimingLimits}}``."""
     from ..engines.planning import plan_joint_path
     from ..engines.timing import TimingLimits, motion_profile
@@ -86,7 +86,8 @@ def attempt(cell, motion, robots, plan: SetupPlan, opt: DryRunOptions, progress,
     t0 = time.perf_counter()
     names = tuple(order or plan.robots)
     if len(names) > 2:
-        return f"a set-up of {len(names)} robots: the grip procedure orders one or two robots"
+        return (f"a set-up of {len(names)} robots: the procedure runs one robot or two (robots that move at the same "
+                "time are checked against each other in pairs)")
     single = len(names) == 1
     colon = {n: "" if single else f"{n}: " for n in names}  # who, in front of a reason
     space = {n: "" if single else f"{n} " for n in names}  # who, in front of a phase
@@ -97,7 +98,9 @@ def attempt(cell, motion, robots, plan: SetupPlan, opt: DryRunOptions, progress,
     lim = {n: TimingLimits.for_robot(robots[n], velocity_scale=opt.velocity_scale, period=opt.period) for n in names}
     home = {n: np.asarray(robots[n].home, dtype=float) for n in names}
     start = {n: np.asarray(plan.part(n).q_start, dtype=float) for n in names}
-    handed = plan.mode == "opposed"
+    # no fixture holds the specimen (mode opposed): the operator hands it into the first
+    # robot's open jaw at its clamping pose and takes it out again after the release
+    handed = plan.fixture is None
     specimen_bodies = {b.name for b in plan.bodies if b.role in ("specimen", "grip")} if handed else set()
     # the clamping configurations: every robot at its start, every jaw on its grip
     for n in names:
@@ -137,7 +140,6 @@ def attempt(cell, motion, robots, plan: SetupPlan, opt: DryRunOptions, progress,
         if load_clear["violations"]:
             k, pairs = load_clear["violations"][0]
             return f"the load path comes closer than {opt.margin:g} m: {', '.join(f'{a}-{b}' for a, b in pairs)}"
-        idx = np.arange(ld.q.shape[0])
     else:  # both robots at common instants (dense), bodies re-posed
         r1, r2 = names
         K = prof[0].size
@@ -347,7 +349,7 @@ def _clock(sc, plan, robots, lim, g, plans, home, opt, handed, specimen_bodies):
         prev, n = names[i - 1], names[i]
         if i > 1:
             then = f"{prev} releases"
-        elif plan.mode == "independent":
+        elif any(b.role == "component" for b in plan.bodies):  # clamped in its own fixture
             then = f"{prev} releases (the component stays clamped in its fixture)"
         else:
             then = (f"HALT: the operator secures the part (crane or by hand; {prev} alone holds it), then {prev} releases"
