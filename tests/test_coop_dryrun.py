@@ -1,4 +1,4 @@
-"""The two-robot dry run (casp_twin/procedure/two_robot.py): one clock, sync order, the dense
+"""The two-robot dry run (casp_twin/procedure/run.py): one clock, sync order, the dense
 independent (PyBullet) check of both returned trajectories, the CLI.
 
 One small two-robot dry run of the shared 60 kN pull (the session's placement; the load path
@@ -29,7 +29,7 @@ def run(shared_placement):
     from casp_twin.dryrun import DryRunOptions
     from casp_twin.placement.search import _cached_robot
     from casp_twin.placement.shared import to_placement
-    from casp_twin.procedure import two_robot as cd
+    from casp_twin.procedure import run as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)
@@ -72,9 +72,22 @@ def test_one_clock_and_waits_hold(run):
 
 
 def _runs(labels):
-    from casp_twin.procedure.two_robot import _runs as r
+    from casp_twin.procedure.scene import runs as r
 
     return r(labels)
+
+
+def test_order_as_data(run):
+    """The robots grip in order and leave in reverse: robot_1 plans its approach beside
+    robot_2 at home (seed 0), robot_2 beside robot_1 clamped (seed 2); robot_2 retreats first
+    (seed 3) beside robot_1 holding, robot_1 last (seed 1); who waits at each sync point."""
+    assert {k: p.seed for k, p in run["plans"].items()} == {
+        ("robot_1", "approach"): 0, ("robot_2", "approach"): 2, ("robot_2", "retreat"): 3, ("robot_1", "retreat"): 1}
+    a, b = (run["trajs"][n] for n in ("robot_1", "robot_2"))
+    assert a.t[np.flatnonzero(a.phase == "retreat")[0]] >= b.t[np.flatnonzero(b.phase == "retreat")[-1]] - 1e-9
+    assert {s.name: s.waits for s in run["sync"]} == {
+        "SYNC_R1_CLAMPED": ("robot_2",), "SYNC_LOAD_START": ("robot_1", "robot_2"),
+        "SYNC_LOAD_END": ("robot_1", "robot_2"), "SYNC_R2_CLEAR": ("robot_1",)}
 
 
 def test_sync_order(run):
@@ -175,7 +188,7 @@ def test_dense_independent_pybullet_check(run):
 
 
 def _closed(tr, k):
-    from casp_twin.procedure.two_robot import _jaw_at
+    from casp_twin.procedure.scene import jaw_at as _jaw_at
 
     return _jaw_at(tr, k) == "closed"
 
@@ -256,7 +269,7 @@ def test_scene_allowances_absent_and_engaged(run):
     """A body both absent (not handed in yet) and gripped: the jaw's allowance survives the
     body's return, and an absent body stays allowed for the whole robot when the jaw lets go;
     a carried body follows its robot's TCP (re-posed in FCL: the distance changes)."""
-    from casp_twin.procedure.two_robot import _Scene
+    from casp_twin.procedure.scene import Scene as _Scene
 
     sc = _Scene(run["cell"], run["robots"], run["plan"], MARGIN)
     w, jaw = sc.world, sc.jaw_link["robot_1"]
@@ -299,7 +312,7 @@ def test_concurrent_approach_is_opt_in_and_checked(shared_placement):
     from casp_twin.models.motion import load_motion
     from casp_twin.placement.search import _cached_robot
     from casp_twin.placement.shared import to_placement
-    from casp_twin.procedure import two_robot as cd
+    from casp_twin.procedure import run as cd
 
     cell = load_cell(CELL)
     m = load_motion(SHARED)
