@@ -774,7 +774,12 @@ def cmd_simulate(args) -> int:
         print(_result_json(res))
     term = res.numbers.get("termination")
     if not args.json:
-        if term:
+        if "robots" in res.columns:  # a set-up of several robots: its outcome (force along the specimen axis)
+            e = res.numbers.get("end") or {}
+            print(f"simulated {res.numbers.get('mode')} test of {', '.join(res.columns['robots'])}: {res.numbers.get('outcome')}"
+                  + (f"; peak force {res.numbers['peak_force_N'] / 1e3:.3f} kN, ended at t = {e['t_s']:.2f} s of the load, "
+                     f"elongation {1000 * e['elongation_m']:.3f} mm" if res.numbers.get("peak_force_N") is not None and e else ""))
+        elif term:
             print(f"simulated test ended by termination set {term['set']} ({term['criteria']}) at t = {term['t_s']:.2f} s of the load path, "
                   f"{term['force_N'] / 1e3:.3f} kN, elongation {1000 * term['elongation_m']:.3f} mm, "
                   f"torque {term['torque_Nm']:.1f} N*m, twist {math.degrees(term['twist_rad']):.2f} deg")

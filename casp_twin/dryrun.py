@@ -451,21 +451,9 @@ def _placement_numbers(cand, pr, cell) -> dict:
 
 def _place(cell, motion, opt: DryRunOptions):
     """The mode's placement: (SetupPlan candidates best first, the result's JSON, message)."""
-    mode = motion.two_robot.mode
-    if mode == "shared":
-        from .placement.shared import place_shared, to_placement
+    from .placement.setups import place_setup
 
-        res = place_shared(cell, motion, safety=opt.safety, margin=opt.margin)
-        cands = [c for c in ([res.best] if res.best is not None else []) + list(res.alternatives) if c.feasible]
-        return [to_placement(c, cell, motion, res) for c in cands], res.to_json(cell), res.message
-    from .placement import independent, opposed
-
-    mod, modname = (opposed, "place_opposed") if mode == "opposed" else (independent, "place_independent")
-    res = getattr(mod, modname)(cell, motion, safety=opt.safety, margin=opt.margin)
-    best = getattr(res, "best", None)
-    cands = [c for c in ([best] if best is not None else []) + list(getattr(res, "alternatives", []) or []) if getattr(c, "feasible", True)]
-    js = res.to_json(cell) if hasattr(res, "to_json") else {}
-    return [mod.to_placement(c, cell, motion) for c in cands], js, getattr(res, "message", "")
+    return place_setup(cell, motion, safety=opt.safety, margin=opt.margin)
 
 
 def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, progress=print) -> DryRunResult:
@@ -569,25 +557,9 @@ def _run_two_robot(cell, motion, out: Path, opt: DryRunOptions, progress, t_all)
         res.ok = True
     write_two_robot_report(out, res, opt, plan, att)
     if opt.simulate:
-        from .sim.two_robot import simulate_two_robot
+        from .simulate import simulate_dryrun
 
-        t1 = time.perf_counter()
-        _say(progress, "[sim] the two-robot physics twin (PyBullet) ...")
-        sim = None
-        try:
-            sim = simulate_two_robot(cell, motion, robots, plan, trajs, out, opt.sim, progress)
-        finally:  # the preview in any case: with the simulated force when there is one
-            t2 = time.perf_counter()
-            res.files["preview.html"] = _preview(out, cell, motion, robots, plan, trajs, opt, (sim or {}).get("force_timeline"))
-            stages["preview"] = time.perf_counter() - t2
-        nums["simulation"] = sim
-        stages["simulation"] = time.perf_counter() - t1 - stages["preview"]
-        for k, v in (sim.get("files") or {}).items():
-            res.files[k] = Path(v)
-        if sim.get("ok") is False:  # as the one-robot dry run: a failed simulation is a NO-GO
-            res.ok = False
-            res.reason = "; ".join(r for r in (res.reason, f"simulation: {sim.get('reason')}") if r)
-        write_two_robot_report(out, res, opt, plan, att)  # once more, with the simulation's section
+        simulate_dryrun(res, cell, motion, robots, None, opt, opt.sim, progress, plan=plan, attempt=att)
     return res
 
 
@@ -597,10 +569,3 @@ def _exports(out, cell, motion, robots, plan, trajs, sync, opt, att) -> dict:
     files = write_two_robot_exports(out, cell, motion, robots, plan, trajs, sync, opt,
                                     clearance=att["ptp_clearance"] or None, preview=not opt.simulate)
     return {k: Path(v) for k, v in files.items()}
-
-
-def _preview(out, cell, motion, robots, plan, trajs, opt, force_timeline) -> Path:
-    from .outputs.two_robot import write_two_robot_preview
-
-    return write_two_robot_preview(out / "preview.html", cell, robots, plan, trajs, f"casp-twin two-robot dry run: {motion.name}",
-                                   float(opt.load_preview_s), force_timeline)

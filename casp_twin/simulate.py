@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .outputs.simulation import OUTPUT_FILES, force_timeline
+from .outputs.simulation import OUTPUT_FILES, force_timeline, write_files
 from .sim.run import SimOptions, phases_from_samples, simulate
 
 
@@ -36,15 +36,12 @@ def run_files(out_dir, cell, motion, robots, robot_name: str, scene: dict, phase
     """
     from .engines.timing import DryRunTrajectory, components_from_motion
     from .outputs.export import write_trajectory_csv, write_trajectory_json
-    from .outputs.simulation import append_report, report_section, write_csv, write_json, write_plot
     from .sim.dynamics import dyn_params
     from .sim.retime import check_and_retime
 
     opt = options or SimOptions()
     out = Path(out_dir)
-    for f in OUTPUT_FILES:
-        if (out / f).is_file():
-            (out / f).unlink()
+    _clear(out)
     robot = robots[robot_name]
     dp = dyn_params(robot)
     period = float(phases[0].t[1] - phases[0].t[0]) if phases and phases[0].t.size > 1 else 0.012
@@ -62,39 +59,106 @@ def run_files(out_dir, cell, motion, robots, robot_name: str, scene: dict, phase
     _say(progress, f"[sim 2/3] physics replay in PyBullet (step {1000 * opt.dt:g} ms, load {1000 * opt.load_dt:g} ms) ...")
     res = simulate(cell, robots, robot_name, scene, refs, motion, components_from_motion(motion), opt, progress)
     _say(progress, "[sim 3/3] simulation.csv, force_displacement.png, report section ...")
-    res.files["simulation.csv"] = write_csv(out / "simulation.csv", res)
-    res.files["force_displacement.png"] = write_plot(out / "force_displacement.png", res, title=f"simulated test: {motion.name}")
-    res.files["simulation.json"] = write_json(out / "simulation.json", res, rep)
-    if rep.failed:
-        res.ok = False
-        res.reason = "; ".join([r for r in (res.reason, *rep.failed) if r])
-    append_report(out / "report.md", report_section(res, rep, robot))
+    write_files(out, res, motion, rep, robot)
     return res, rep, new_phases
 
 
-def _preview_with_force(dry, cell, motion, robots, scene, phases, res, dry_options) -> None:
+def run_setup_files(out_dir, cell, motion, robots: dict, plan, trajs: dict, options: SimOptions | None = None,
+                    progress=print):
+    """The simulation of a set-up of two or more robots and its files in ``out_dir``.
+
+    Args:
+        robots: robot name -> :class:`casp_twin.models.robot.Robot` (every robot of the cell).
+        plan: the :class:`casp_twin.models.setup.SetupPlan`. trajs: robot name ->
+            :class:`casp_twin.engines.timing.DryRunTrajectory`, all on one clock.
+
+    Returns:
+        the :class:`casp_twin.sim.run.SimResult` (``numbers`` as ``simulation.json``, with ``files``).
+    """
+    from .sim.two_robot import simulate_two_robot
+
+    opt = options or SimOptions()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _clear(out)
+    res = simulate_two_robot(cell, motion, robots, plan, trajs, opt, progress)
+    _say(progress, "[sim 3/3] simulation.csv, force_displacement.png, simulation.json, report section ...")
+    write_files(out, res, motion)
+    return res
+
+
+def _clear(out: Path) -> None:
+    """Stale simulation files of an earlier run cannot pass for this run's."""
+    for f in OUTPUT_FILES:
+        if (out / f).is_file():
+            (out / f).unlink()
+
+
+def _preview_with_force(dry, cell, motion, robots, scene, phases, res, dry_options, plan=None) -> None:
     """Write preview.html on the simulated (possibly retimed) motion with the simulated force in
-    its overlay (the dry run leaves the preview to the simulation when it simulates)."""
+    its overlay (the dry run leaves the preview to the simulation when it simulates); ``res``
+    None (the simulation failed): the nominal force."""
+    path = dry.out_dir / "preview.html"
+    ft = force_timeline(res) if res is not None else None
+    if plan is not None:  # a set-up of several robots: every robot's trajectory, the moving bodies
+        from .outputs.two_robot import write_two_robot_preview
+
+        dry.files["preview.html"] = write_two_robot_preview(path, cell, robots, plan, dry.trajectory,
+                                                            f"casp-twin two-robot dry run: {motion.name}",
+                                                            float(dry_options.load_preview_s), ft)
+        return
     from .engines.preview import write_preview
     from .engines.timing import DryRunTrajectory
 
-    scene = dict(scene, force_timeline=force_timeline(res))
-    path = dry.out_dir / "preview.html"
+    scene = dict(scene, force_timeline=ft)
     dry.files["preview.html"] = write_preview(path, cell, robots, scene, DryRunTrajectory.concat(phases), motion.name,
                                               dry_options.load_preview_s)
 
 
-def simulate_dryrun(dry, cell, motion, robots, scene: dict, dry_options, options: SimOptions | None = None, progress=print):
-    """The simulation step of ``casp dryrun`` on its in-memory objects (a DryRunResult ``dry``)."""
-    from .outputs.report import write_report
+def simulate_dryrun(dry, cell, motion, robots, scene: dict | None, dry_options, options: SimOptions | None = None,
+                    progress=print, plan=None, attempt=None):
+    """The simulation step of ``casp dryrun`` on its in-memory objects (a DryRunResult ``dry``),
+    for every set-up: the physics and its files, the preview with the simulated force, the
+    report with the simulation's section; a failed simulation makes the run a NO-GO.
+
+    Args:
+        scene: one robot: the dry run's scene (``trajectory.json``'s ``meta.scene``).
+        plan, attempt: a set-up of several robots: the chosen
+            :class:`casp_twin.models.setup.SetupPlan` and its grip procedure's result
+            (:func:`casp_twin.procedure.two_robot.attempt`, for the report); ``dry.trajectory``
+            is then robot name -> trajectory.
+
+    Returns:
+        the :class:`casp_twin.sim.run.SimResult`, or None without a trajectory.
+    """
+    from .outputs.report import write_report, write_two_robot_report
 
     if dry.trajectory is None:
         return None
+    stages = dry.numbers.setdefault("stages_s", {})
+    if plan is not None:
+        t1 = time.perf_counter()
+        _say(progress, "[sim] the two-robot physics twin (PyBullet) ...")
+        res = None
+        try:
+            res = run_setup_files(dry.out_dir, cell, motion, robots, plan, dry.trajectory, options, progress)
+        finally:  # the preview in any case: with the simulated force when there is one
+            t2 = time.perf_counter()
+            _preview_with_force(dry, cell, motion, robots, None, None, res, dry_options, plan=plan)
+            stages["preview"] = time.perf_counter() - t2
+        dry.numbers["simulation"] = res.numbers
+        stages["simulation"] = time.perf_counter() - t1 - stages["preview"]
+        dry.files.update(res.files)
+        if not res.ok:
+            dry.ok = False
+            dry.reason = "; ".join(r for r in (dry.reason, f"simulation: {res.reason}") if r)
+        write_two_robot_report(dry.out_dir, dry, dry_options, plan, attempt)  # once more, with the simulation's section
+        return res
     res, rep, phases = run_files(dry.out_dir, cell, motion, robots, scene["robot"], scene, dry.trajectory.phases, dry.meta,
                                  options, progress, export_period=dry_options.export_period)
     t0 = time.perf_counter()
     _preview_with_force(dry, cell, motion, robots, scene, phases, res, dry_options)
-    dry.numbers.setdefault("stages_s", {})["preview"] = time.perf_counter() - t0
+    stages["preview"] = time.perf_counter() - t0
     dry.numbers["simulation"] = {k: v for k, v in res.numbers.items() if k != "phases"} | {"phases": res.numbers["phases"], "ok": res.ok}
     dry.files.update(res.files)
     if not res.ok:
@@ -109,49 +173,75 @@ def simulate_dryrun(dry, cell, motion, robots, scene: dict, dry_options, options
 
 
 def simulate_run_dir(run_dir, cell=None, motion=None, options: SimOptions | None = None, progress=print):
-    """``casp simulate --run DIR``: the simulation alone on an existing dry-run directory.
+    """``casp simulate --run DIR``: the simulation alone on an existing dry-run directory, of
+    any set-up (one robot: ``trajectory.json``; several: ``trajectory_robot_1.json`` ...,
+    with the set-up's placement from ``placement.json``).
 
-    ``cell`` / ``motion``: files or objects; default: the files named in ``trajectory.json``'s meta.
+    ``cell`` / ``motion``: files or objects; default: the files named in the trajectory's meta.
+
+    Returns:
+        the :class:`casp_twin.sim.run.SimResult`.
     """
-    from .engines.timing import TimedPhase
-    from .models.cell import load_cell
-    from .models.motion import load_motion
-    from .models.robot import robot_for_placement
-
     d = Path(run_dir)
     tj = d / "trajectory.json"
     if not tj.is_file():
         if (d / "trajectory_robot_1.json").is_file():
-            raise InputError(f"--run {d}: a two-robot dry run (trajectory_robot_1.json): casp simulate --run re-runs one-robot "
-                             "dry runs only; run casp dryrun of the two-robot motion again (it simulates both robots)")
+            return _simulate_setup_dir(d, cell, motion, options, progress)
         raise InputError(f"--run {d}: no trajectory.json (not a casp dryrun directory)")
-    try:
-        data = json.loads(tj.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{tj}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    for k in ("t", "phase", "q", "meta"):
-        if k not in data:
-            raise InputError(f"{tj}: field {k!r} is missing")
+    data = _read_trajectory(tj)
     meta = data["meta"]
     scene = meta.get("scene") or {}
     if "robot" not in scene:
         raise InputError(f"{tj}: meta.scene.robot is missing")
+    cell, motion, robots = _cell_motion(tj, meta, cell, motion)
+    if scene["robot"] not in robots:
+        raise InputError(f"{tj}: robot {scene['robot']!r} is not in cell {cell.name} ({', '.join(robots)})")
+    phases = _phases_from_file(data)
+    res, rep, _ = run_files(d, cell, motion, robots, scene["robot"], scene, phases, meta, options, progress)
+    return res
+
+
+def _read_trajectory(path: Path) -> dict:
+    """A trajectory file of a dry run (``t``, ``phase``, ``q``, ``meta``), checked."""
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: must be a trajectory of casp dryrun (an object), got {type(data).__name__}")
+    for k in ("t", "phase", "q", "meta"):
+        if k not in data:
+            raise InputError(f"{path}: field {k!r} is missing")
+    return data
+
+
+def _cell_motion(path: Path, meta: dict, cell, motion):
+    """The cell, the motion (objects, or files: given, else the ones ``meta`` names) and the
+    cell's robots (name -> Robot)."""
+    from .models.cell import load_cell
+    from .models.motion import load_motion
+    from .models.robot import robot_for_placement
+
     cell = cell if cell is not None else meta.get("cell_file")
     motion = motion if motion is not None else meta.get("motion_file")
     if cell is None or motion is None:
-        raise InputError(f"{tj}: meta names no cell_file / motion_file; pass --cell and --motion")
+        raise InputError(f"{path}: meta names no cell_file / motion_file; pass --cell and --motion")
     if isinstance(cell, (str, Path)):
         cell = load_cell(cell)
     if isinstance(motion, (str, Path)):
         motion = load_motion(motion)
-    robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
-    if scene["robot"] not in robots:
-        raise InputError(f"{tj}: robot {scene['robot']!r} is not in cell {cell.name} ({', '.join(robots)})")
-    refs = phases_from_samples(data["t"], data["phase"], data["q"])
-    phases = []
+    return cell, motion, {pl.name: robot_for_placement(pl) for pl in cell.robots}
+
+
+def _phases_from_file(data: dict) -> list:
+    """The timed phases of a trajectory file: each run of one label a phase (its first sample
+    the previous phase's last), velocities and accelerations from a cubic spline."""
     from scipy.interpolate import CubicSpline
 
-    for r in refs:
+    from .engines.timing import TimedPhase
+
+    phases = []
+    for r in phases_from_samples(data["t"], data["phase"], data["q"]):
         tt = r.t - r.t[0]
         if tt.size >= 2:
             bc = "clamped" if r.name != "load" else "not-a-knot"
@@ -160,5 +250,58 @@ def simulate_run_dir(run_dir, cell=None, motion=None, options: SimOptions | None
         else:
             qd = qdd = np.zeros_like(r.q)
         phases.append(TimedPhase(phase=r.name, t=tt, q=r.q, qd=qd, qdd=qdd))
-    res, rep, _ = run_files(d, cell, motion, robots, scene["robot"], scene, phases, meta, options, progress)
-    return res
+    return phases
+
+
+def _simulate_setup_dir(d: Path, cell, motion, options, progress):
+    """``casp simulate --run`` on the directory of a set-up of several robots: every robot's
+    trajectory file (``trajectory_robot_i.json``, one clock), the set-up's plan (the placement
+    search of ``placement.json``'s mode, safety and clearance run again and the candidate of
+    ``two_robot_placement`` taken: the plan's per-step wrenches are not in the files)."""
+    from .engines.timing import DryRunTrajectory
+
+    files = sorted(d.glob("trajectory_robot_*.json"), key=lambda f: int(f.stem.rsplit("_", 1)[1]) if f.stem.rsplit("_", 1)[1].isdigit() else 0)
+    datas = [_read_trajectory(f) for f in files]
+    metas = [dt["meta"] for dt in datas]
+    for f, m in zip(files, metas, strict=True):
+        if not isinstance(m.get("two_robot"), dict) or "robot" not in m["two_robot"]:
+            raise InputError(f"{f}: meta.two_robot.robot is missing (not a two-robot dry run's trajectory)")
+    cell, motion, robots = _cell_motion(files[0], metas[0], cell, motion)
+    if getattr(motion, "two_robot", None) is None:
+        raise InputError(f"--run {d}: a two-robot dry run, but motion {motion.name} has no two_robot block")
+    plan = _plan_of_run(d, cell, motion)
+    trajs = {m["two_robot"]["robot"]: DryRunTrajectory.concat(_phases_from_file(dt)) for m, dt in zip(metas, datas, strict=True)}
+    missing = [n for n in plan.robots if n not in trajs]
+    if missing:
+        raise InputError(f"--run {d}: no trajectory file for {', '.join(missing)} of the set-up")
+    return run_setup_files(d, cell, motion, robots, plan, trajs, options, progress)
+
+
+def _plan_of_run(d: Path, cell, motion):
+    """The set-up's :class:`casp_twin.models.setup.SetupPlan` of the dry run in ``d``: the
+    placement search of its mode again (``placement.json``'s safety and clearance), the
+    candidate whose robots, branches and start poses are ``two_robot_placement``'s."""
+    pf = d / "placement.json"
+    try:
+        pj = json.loads(pf.read_text())
+    except OSError as e:
+        raise InputError(f"--run {d}: cannot read placement.json ({e.strerror or e})") from None
+    except ValueError as e:
+        raise InputError(f"{pf}: not JSON ({e})") from None
+    chosen = pj.get("two_robot_placement") if isinstance(pj, dict) else None
+    if not isinstance(chosen, dict) or not chosen.get("robots"):
+        raise InputError(f"{pf}: holds no two_robot_placement (the dry run found no placement to simulate)")
+    search = pj.get("placement_search") or {}
+    safety = float(search.get("safety", 1.0))
+    margin = float((search.get("collision_rejected") or {}).get("margin_m", 0.02))
+    want = [(r["robot"], r["branch"], np.asarray(r["start_pose_cell"]["xyz"], float)) for r in chosen["robots"]]
+    from .placement.setups import place_setup
+
+    for plan in place_setup(cell, motion, safety, margin)[0]:
+        got = [(p.robot, p.branch, np.asarray(p.T_cell_start, float)[:3, 3]) for p in plan.parts]
+        if plan.mode == chosen.get("mode") and len(got) == len(want) and all(
+                a[0] == b[0] and a[1] == b[1] and np.abs(a[2] - b[2]).max() < 1e-6 for a, b in zip(got, want, strict=True)):
+            return plan
+    raise InputError(f"{pf}: the placement search of {motion.name} (mode {chosen.get('mode')}, safety {safety:g}, "
+                     f"clearance {margin:g} m) no longer finds the dry run's placement "
+                     f"({', '.join(f'{r} {b}' for r, b, _ in want)}); run casp dryrun again")

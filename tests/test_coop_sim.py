@@ -119,7 +119,7 @@ def shared_run(tmp_path_factory):
     from casp_twin.models.robot import robot_for_placement
     from casp_twin.placement.shared import place_shared
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell = load_cell(ROOT / "scenes" / "dual_cell.yaml")
     m = load_motion(ROOT / "scenes" / "motions" / "tensile_60kN_shared.yaml")
@@ -132,7 +132,7 @@ def shared_run(tmp_path_factory):
                                                                      "points": [[0, 0], [E1 * 1e3, F1], [E2 * 1e3, F2]]}})
     mt = replace(m, specimen=replace(m.specimen, law=mat))
     out = tmp_path_factory.mktemp("coop_sim")
-    nums = simulate_two_robot(cell, mt, robots, plan, trajs, out, SimOptions(), progress=None)
+    nums = run_setup_files(out, cell, mt, robots, plan, trajs, SimOptions(), progress=None).numbers
     return cell, mt, robots, plan, trajs, out, nums
 
 
@@ -290,7 +290,7 @@ def opposed_run(shared_run, tmp_path_factory):
     from casp_twin.engines.timing import LoadComponent
     from casp_twin.models.setup import ArmLoad, SetupPlan
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell, m, robots, plan, _, _, _ = shared_run
     u = np.array([1.0, 0.0, 0.0])
@@ -303,7 +303,7 @@ def opposed_run(shared_run, tmp_path_factory):
                            (), plan.grips, fixture=None, specimen_law_axis=tuple(u))
     trajs = _two_trajs(robots, parts, [(), comp2])
     out = tmp_path_factory.mktemp("coop_sim_opposed")
-    nums = simulate_two_robot(cell, m, robots, op, trajs, out, SimOptions(), progress=None)
+    nums = run_setup_files(out, cell, m, robots, op, trajs, SimOptions(), progress=None).numbers
     return op, trajs, out, nums
 
 
@@ -344,7 +344,7 @@ def independent_run(shared_run, tmp_path_factory):
     from casp_twin.models.motion import Criterion
     from casp_twin.models.setup import ArmLoad, SetupPlan
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell, m, robots, plan, _, _, _ = shared_run
     v = m.load_paths[0].velocity
@@ -359,7 +359,7 @@ def independent_run(shared_run, tmp_path_factory):
                             plan.bodies[:2], plan.grips, fixture=plan.fixture)
     trajs = _two_trajs(robots, plan.parts, [c1, c2])
     out = tmp_path_factory.mktemp("coop_sim_independent")
-    nums = simulate_two_robot(cell, mi, robots, ind, trajs, out, SimOptions(), progress=None)
+    nums = run_setup_files(out, cell, mi, robots, ind, trajs, SimOptions(), progress=None).numbers
     return ind, trajs, out, nums
 
 
@@ -408,7 +408,7 @@ def test_shared_60kN_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     from casp_twin.placement.shared import place_shared
     from casp_twin.sim.compliance import compliance
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell = load_cell(ROOT / "scenes" / "dual_cell.yaml")
     m = load_motion(ROOT / "scenes" / "motions" / "tensile_60kN_shared.yaml")
@@ -417,7 +417,7 @@ def test_shared_60kN_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
     plan = shared_plan(cell, m, res)
     trajs = shared_trajs(cell, robots, plan)
-    nums = simulate_two_robot(cell, m, robots, plan, trajs, tmp_path, SimOptions(), progress=None)
+    nums = run_setup_files(tmp_path, cell, m, robots, plan, trajs, SimOptions(), progress=None).numbers
     A, Rm, E, L0 = math.pi * 0.006**2, 510e6, 210e9, 0.2
     assert nums["ok"], nums["reason"]
     assert nums["peak_force_N"] == pytest.approx(Rm * A, rel=1e-4)
@@ -464,7 +464,7 @@ def test_contacts_with_bodies_not_gripped_are_reported(shared_run, tmp_path):
     from casp_twin.engines.timing import DryRunTrajectory, hold_phase
     from casp_twin.models.setup import Body
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell, m, robots, plan, _, _, _ = shared_run
     T2 = plan.parts[1].T_cell_start
@@ -472,7 +472,7 @@ def test_contacts_with_bodies_not_gripped_are_reported(shared_run, tmp_path):
              Body("obstacle_0", "box", (0.12, 0.12, 0.05), T2, "fixture"))
     trajs = {p.robot: DryRunTrajectory.concat([hold_phase(p.Q[0], p.T_base_start, 0.012, 0.012, "clamp"),
                                                hold_phase(p.Q[0], p.T_base_start, 0.012, 0.012, "release")]) for p in plan.parts}
-    nums = simulate_two_robot(cell, m, robots, replace(plan, bodies=boxes), trajs, tmp_path, SimOptions(), progress=None)
+    nums = run_setup_files(tmp_path, cell, m, robots, replace(plan, bodies=boxes), trajs, SimOptions(), progress=None).numbers
     assert not nums["ok"] and nums["contacts"]
     assert {tuple(sorted(c["bodies"])) for c in nums["contacts"]} == {("obstacle_0", "robot_2")}
     assert {lk for c in nums["contacts"] for lk in c["links"]} <= {"obstacle_0", "jaw", "tool", "tcp"}
@@ -498,14 +498,14 @@ def test_coarse_load_step_gives_the_same_results_for_two_robots(shared_run, tmp_
     the load the same specimen force and the same motor torques of both robots (quasi-static,
     docs/simulation.md section 1)."""
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell, m, robots, plan, trajs, out, _ = shared_run
     t_at = trajs["robot_1"].phases[0].duration + 0.1
     at = {}
     for dt in (0.001, 0.1):
         d = tmp_path / f"dt{dt}"
-        simulate_two_robot(cell, m, robots, plan, trajs, d, SimOptions(load_dt=dt, load_limit_s=0.2), progress=None)
+        run_setup_files(d, cell, m, robots, plan, trajs, SimOptions(load_dt=dt, load_limit_s=0.2), progress=None)
         at[dt] = next(r for r in _rows(d) if r["robot_1_phase"] == "load" and abs(float(r["t_s"]) - t_at) < 1e-6)
     rf, rc = at[0.001], at[0.1]
     assert float(rc["force_along_N"]) > 20  # a loaded specimen to compare
@@ -523,7 +523,7 @@ def test_robot_robot_contact_is_reported_once(shared_run, tmp_path):
     both robots named, each link pair once (not once per robot)."""
     from casp_twin.engines.timing import DryRunTrajectory, hold_phase
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell, m, robots, plan, _, _, _ = shared_run
     p_meet = 0.3 * plan.parts[0].T_cell_start[:3, 3] + 0.7 * plan.parts[1].T_cell_start[:3, 3]
@@ -535,7 +535,7 @@ def test_robot_robot_contact_is_reported_once(shared_run, tmp_path):
         Tb = np.linalg.inv(cell.T_cell_base(p.robot)) @ T
         q = min((q for q, b in r.ik(Tb) if b == p.branch), key=lambda q: np.abs(q - p.Q[0]).max())
         trajs[p.robot] = DryRunTrajectory.concat([hold_phase(q, Tb, 0.012, 0.012, "clamp"), hold_phase(q, Tb, 0.012, 0.012, "release")])
-    nums = simulate_two_robot(cell, m, robots, replace(plan, bodies=()), trajs, tmp_path, SimOptions(), progress=None)
+    nums = run_setup_files(tmp_path, cell, m, robots, replace(plan, bodies=()), trajs, SimOptions(), progress=None).numbers
     rr = [c for c in nums["contacts"] if sorted(c["bodies"]) == ["robot_1", "robot_2"]]
     assert rr and not nums["ok"]
     keys = [(tuple(sorted(zip(c["bodies"], c["links"], strict=True))), tuple(sorted(c["phases"].items()))) for c in rr]
@@ -557,7 +557,7 @@ def test_opposed_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     from casp_twin.placement.opposed import place_opposed, to_placement
     from casp_twin.sim.compliance import axial_compliance
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell = load_cell(ROOT / "scenes" / "dual_cell.yaml")
     m = load_motion(ROOT / "scenes" / "motions" / "tensile_opposed.yaml")
@@ -565,7 +565,7 @@ def test_opposed_example_breaks_at_the_hand_derived_peak_and_time(tmp_path):
     plan = to_placement(place_opposed(cell, m).best, cell, m)
     robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
     trajs = _two_trajs(robots, plan.parts, [ld.components for ld in plan.loads], dwell=0.012)
-    nums = simulate_two_robot(cell, m, robots, plan, trajs, tmp_path, SimOptions(), progress=None)
+    nums = run_setup_files(tmp_path, cell, m, robots, plan, trajs, SimOptions(), progress=None).numbers
     A, Rm, E, L0 = math.pi * 0.004**2, 510e6, 210e9, 0.2
     assert nums["ok"], nums["reason"]
     assert nums["peak_force_N"] == pytest.approx(Rm * A, rel=1e-4)
@@ -600,14 +600,14 @@ def test_independent_example_not_simulated_margins_as_placed(tmp_path):
     from casp_twin.models.robot import robot_for_placement
     from casp_twin.placement.independent import place_independent, to_placement
     from casp_twin.sim.run import SimOptions
-    from casp_twin.sim.two_robot import simulate_two_robot
+    from casp_twin.simulate import run_setup_files
 
     cell = load_cell(ROOT / "scenes" / "dual_cell.yaml")
     m = load_motion(ROOT / "scenes" / "motions" / "beam_two_point.yaml")
     plan = to_placement(place_independent(cell, m).best, cell, m)
     robots = {pl.name: robot_for_placement(pl) for pl in cell.robots}
     trajs = _two_trajs(robots, plan.parts, [ld.components for ld in plan.loads], dwell=0.012)
-    nums = simulate_two_robot(cell, m, robots, plan, trajs, tmp_path, SimOptions(), progress=None)
+    nums = run_setup_files(tmp_path, cell, m, robots, plan, trajs, SimOptions(), progress=None).numbers
     assert nums["ok"], nums["reason"]
     assert not nums["load_simulated"] and "load not simulated" in nums["outcome"]
     for p in plan.parts:

@@ -127,12 +127,12 @@ def test_simulate_bad_input_exits_2(tmp_path, capsys):
     assert "no trajectory.json" in capsys.readouterr().err
     assert main(["simulate", "--run", str(tmp_path), "--load-dt", "0"]) == 2
     assert "load_dt must be a finite number > 0" in capsys.readouterr().err
-    two = tmp_path / "two"
+    two = tmp_path / "two"  # a two-robot directory is simulated too: its trajectory files are read and checked
     two.mkdir()
     (two / "trajectory_robot_1.json").write_text("{}")
     assert main(["simulate", "--run", str(two)]) == 2
     err = capsys.readouterr().err
-    assert "a two-robot dry run" in err and "run casp dryrun" in err and len(err.strip().splitlines()) == 1
+    assert "trajectory_robot_1.json: field 't' is missing" in err and len(err.strip().splitlines()) == 1
 
 
 def test_preview_overlay_shows_the_simulated_force(case_study_run):

@@ -14,6 +14,10 @@ CSV_COLUMNS = (
     + ["dx_m", "dy_m", "dz_m", "drx_rad", "dry_rad", "drz_rad", "margin", "criteria_holding"]
 )
 SECTION = "## Simulation (PyBullet physics replay)"
+#: per robot columns of a set-up's ``simulation.csv`` (each name prefixed with the robot's)
+CSV_PER_ROBOT = ([f"q{i}_rad" for i in range(1, 7)] + [f"tau{i}_Nm" for i in range(1, 7)]
+                 + ["fx_N", "fy_N", "fz_N", "ta_Nm", "tb_Nm", "tc_Nm"]
+                 + ["dx_m", "dy_m", "dz_m", "drx_rad", "dry_rad", "drz_rad", "travel_m", "margin"])
 
 
 def write_csv(path, res) -> Path:
@@ -197,8 +201,20 @@ def write_json(path, res, retime_rep=None) -> Path:
 
 def force_timeline(res, n_max: int = 800) -> dict:
     """The simulated force along the load path as the preview's overlay reads it: ``t`` [s, the
-    trajectory's clock] and ``n`` [N], at most ``n_max`` points (every recorded point when fewer)."""
+    trajectory's clock] and ``n`` [N], at most ``n_max`` points (every recorded point when fewer;
+    several robots: over the load, along the specimen axis, empty when the load was not simulated)."""
     c = res.columns
+    if "robots" in c:  # a set-up of several robots: the criteria's signal along the axis, over the load
+        rec = c["rec"]
+        t = np.asarray(rec["t"], float)
+        if not res.numbers.get("load_simulated") or t.size == 0:
+            return {"t": [], "n": []}
+        m = np.flatnonzero([any(x == "load" for x in r) for r in rec["phase"]])
+        if m.size == 0:
+            return {"t": [], "n": []}
+        k = m[np.unique(np.round(np.linspace(0, m.size - 1, min(n_max, m.size))).astype(int))]
+        f = np.asarray(rec["signal"], float)
+        return {"t": np.round(t[k], 4).tolist(), "n": np.round(np.abs(f[k]), 1).tolist()}
     t = np.asarray(c.get("t", []), dtype=float)
     f = np.asarray(c.get("f_along", []), dtype=float)
     if t.size == 0 or f.size != t.size:
@@ -208,3 +224,184 @@ def force_timeline(res, n_max: int = 800) -> dict:
 
 
 OUTPUT_FILES = ("simulation.csv", "force_displacement.png", "simulation.json")
+
+
+def write_setup_csv(path, res) -> Path:
+    """``simulation.csv`` of a set-up of two or more robots: one row per recorded step; the
+    phase of each robot, per robot ``ROBOT_...`` columns (:data:`CSV_PER_ROBOT`: joints,
+    motor torques, its sensor's wrench at its TCP in its base axes, deflection, its travel,
+    its margin) and the set-up's columns (travel, elongation, specimen force, the criteria's
+    signal along the axis, the set-up's capacity, the termination sets holding)."""
+    from .files import atomic_open
+
+    names, rec, rec_r = res.columns["robots"], res.columns["rec"], res.columns["per_robot"]
+    path = Path(path)
+    cols = ["t_s"] + [f"{n}_phase" for n in names]
+    for n in names:
+        cols += [f"{n}_{c}" for c in CSV_PER_ROBOT]
+    cols += ["travel_m", "elongation_m", "specimen_force_N", "force_along_N", "capacity_along_N", "criteria_holding"]
+    with atomic_open(path, "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for k in range(len(rec["t"])):
+            parts = [f"{rec['t'][k]:.4f}"] + [str(x) for x in rec["phase"][k]]
+            for rr in rec_r:
+                num = np.concatenate([rr["q"][k], rr["tau"][k], rr["w"][k], rr["defl"][k], [rr["travel"][k]]])
+                parts += [f"{v:.9g}" for v in num]
+                m = rr["margin"][k]
+                parts.append("" if not math.isfinite(m) else f"{m:.6f}")
+            ck = rec["capacity"][k]
+            parts += [f"{rec['travel'][k]:.9g}", f"{rec['elong'][k]:.9g}", f"{rec['F_law'][k]:.9g}", f"{rec['signal'][k]:.9g}",
+                      "" if not math.isfinite(ck) else f"{ck:.6g}", rec["holds"][k]]
+            fh.write(",".join(parts) + "\n")
+    return path
+
+
+def write_files(out_dir, res, motion, retime_rep=None, robot=None) -> dict[str, Path]:
+    """Every file of a simulation, for any number of robots: ``simulation.csv``,
+    ``force_displacement.png``, ``simulation.json`` and the report section (appended to, or
+    replacing the one in, ``report.md``); the paths are also put in ``res.files``.
+
+    Args:
+        res: the :class:`casp_twin.sim.run.SimResult` (one robot: ``columns`` of
+            :func:`casp_twin.sim.run.simulate`; a set-up of several: ``columns["robots"]``,
+            :func:`casp_twin.sim.two_robot.simulate_two_robot`).
+        motion: the testing motion (the plot's title). retime_rep, robot: one robot: the
+            dynamics check and retiming (:func:`casp_twin.sim.retime.check_and_retime`) and the robot.
+
+    Returns:
+        file name -> path, as ``res.files``.
+    """
+    from .files import atomic_write_text, dumps_strict
+
+    out = Path(out_dir)
+    files = res.files
+    if "robots" not in res.columns:  # one robot
+        files["simulation.csv"] = write_csv(out / "simulation.csv", res)
+        files["force_displacement.png"] = write_plot(out / "force_displacement.png", res, title=f"simulated test: {motion.name}")
+        files["simulation.json"] = write_json(out / "simulation.json", res, retime_rep)
+        if retime_rep is not None and retime_rep.failed:
+            res.ok = False
+            res.reason = "; ".join([r for r in (res.reason, *retime_rep.failed) if r])
+        append_report(out / "report.md", report_section(res, retime_rep, robot))
+        return files
+    n = res.numbers
+    names = res.columns["robots"]
+    n["force_timeline"] = force_timeline(res)
+    files["simulation.csv"] = write_setup_csv(out / "simulation.csv", res)
+    files["force_displacement.png"] = _plot_setup(out / "force_displacement.png", motion, names, res.columns["rec"],
+                                                  res.columns["per_robot"], n)
+    section = setup_report_section(n, names)
+    n["report_section"] = section
+    n["verdict"] = section.split("\n")[2:3] + [ln for ln in section.split("\n")[4:6] if ln]
+    files["simulation.json"] = out / "simulation.json"
+    atomic_write_text(files["simulation.json"], dumps_strict(n, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    append_report(out / "report.md", section)
+    files["report.md"] = out / "report.md"
+    n["files"] = {k: str(v) for k, v in files.items()}
+    return files
+
+
+def _plot_setup(path: Path, motion, names, rec, rec_r, res) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .files import atomic_path
+
+    t = np.asarray(rec["t"], float)
+    labs = np.asarray(rec["phase"], dtype=object).reshape(-1, len(names)) if t.size else np.zeros((0, 2), dtype=object)
+    load = np.array([any(x == "load" for x in r) for r in labs], dtype=bool) if t.size else np.zeros(0, bool)
+    fig, ax = plt.subplots(1, 1, figsize=(8, 6), dpi=110)
+    u = res.get("load_axis_cell")
+    if load.any() and res["load_simulated"]:
+        e = 1000 * np.asarray(rec["elong"], float)[load]
+        tr = 1000 * np.asarray(rec["travel"], float)[load]
+        f = np.asarray(rec["signal"], float)[load] / 1e3
+        ax.plot(e, f, color="C0", lw=2, label="specimen: force (both sensors, along the axis) vs elongation")
+        ax.plot(tr, f, color="C0", lw=1, ls="--", label="force vs rigid-robot travel")
+        for ai, n in enumerate(names):
+            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
+            fa = np.abs(w[:, :3] @ np.asarray(u)) / 1e3 if u is not None else np.linalg.norm(w[:, :3], axis=1) / 1e3
+            ax.plot(tr, fa, lw=1, color=f"C{ai + 1}", label=f"{n}: its sensor along the axis vs travel")
+        cap = np.asarray(rec["capacity"], float)[load] / 1e3
+        if np.isfinite(cap).any():
+            ax.plot(tr, cap, color="C3", lw=1.5, label="two-robot capacity along the path (vs travel; "
+                    + ("planned split" if res["mode"] == "shared" else "equal and opposite") + ")")
+        term = res.get("termination")
+        if term:
+            ax.plot([1000 * term["elongation_m"]], [term["force_along_N"] / 1e3], "k*", ms=14,
+                    label=f"termination: set {term['set']} ({term['criteria']}) at {term['t_s']:.1f} s")
+        ax.set_xlabel("specimen elongation (solid) / travel (dashed, thin) [mm]")
+        ax.set_ylabel("force along the specimen axis [kN]")
+        ax.set_xlim(left=0)
+        ax.set_ylim(bottom=0)
+    elif load.any():
+        for ai, n in enumerate(names):
+            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
+            tr = 1000 * np.asarray(rec_r[ai]["travel"], float)[load]
+            ax.plot(tr, np.linalg.norm(w[:, :3], axis=1) / 1e3, lw=1.5, color=f"C{ai + 1}", label=f"{n}: |force| of its sensor vs its travel")
+        ax.set_xlabel("travel along the robot's own load path [mm]")
+        ax.set_ylabel("sensor force magnitude [kN] (planned nominal wrench)")
+        ax.text(0.5, 0.5, "load not simulated (no specimen law)", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
+    else:
+        ax.text(0.5, 0.5, "no load phase simulated", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
+    ax.grid(True, alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, fontsize=8)
+    ax.set_title(f"simulated two-robot test ({res['mode']}): {motion.name}")
+    fig.tight_layout()
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+    return path
+
+
+def setup_report_section(n: dict, names) -> str:
+    """The report section (markdown) of the simulation of a set-up of two or more robots."""
+    L = [SECTION + ": two robots", ""]
+    L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + n['reason']}**")
+    L.append("")
+    e = n.get("end")
+    if n["load_simulated"] and e:
+        pk = n.get("peak_force_N")
+        what = "both sensors, moved to the load point" if n["mode"] == "shared" else "the moving robot's sensor"
+        L.append(f"Outcome: {n['outcome']}. Peak force {pk / 1e3:.3f} kN ({what}, along the specimen axis) at t = {n['peak_force_at_s']:.2f} s (simulation clock); "
+                 f"the test ended at t = {e['t_s']:.2f} s of the load (clock {e['t_clock_s']:.2f} s) at {1000 * e['elongation_m']:.3f} mm elongation, "
+                 f"{1000 * e['travel_m']:.3f} mm travel: {e['ended_by']}.")
+    else:
+        L.append(f"Outcome: {n['outcome']}.")
+    if n["load_simulated"] and n.get("load_note"):
+        L.append(f"Note: {n['load_note']}.")
+    L.append("")
+    L += ["| robot | peak abs(tau)/tau_max | min margin (load) | max joint error [rad] | max TCP error [mm] | vs g + J^T w |", "|---|---|---|---:|---:|---|"]
+    for nm in names:
+        r = n["robots"][nm]
+        mm = f"{r['min_margin']:.3f} (A{r['min_margin_joint']}) at t = {r['min_margin_at_s']:.1f} s" if r.get("min_margin") is not None else "n/a"
+        sa = r.get("static_agreement")
+        sa_t = f"max {sa['max_abs_Nm']:.2f} N*m ({100 * sa['max_relative']:.3f} % rel.)" if sa else "n/a"
+        L.append(f"| {nm} | {r['peak_tau_ratio']:.3f} (A{r['peak_tau_joint']}) at t = {r['peak_tau_at_s']:.2f} s | {mm} | "
+                 f"{r['max_joint_error_rad']:.2e} | {1000 * r.get('max_tcp_error_m', 0.0):.4f} | {sa_t} |")
+    L.append("")
+    L.append(f"Contacts other than each jaw and the body it grips (PyBullet, every step, both robots): {len(n['contacts'])}.")
+    for ct in n["contacts"][:20]:
+        L.append(f"- {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} from t = {ct['t_first_s']:.3f} s to {ct['t_last_s']:.3f} s "
+                 f"({ct['steps']} steps), deepest {1000 * ct['min_distance_m']:.1f} mm")
+    if n.get("criteria_not_evaluated"):
+        L.append("Termination sets not evaluated (a nominal wrench cannot judge force, torque or fracture): "
+                 + "; ".join(f"set {c['set']} ({c['criteria']})" for c in n["criteria_not_evaluated"]) + ".")
+    if n.get("capacity_along_N"):
+        c = n["capacity_along_N"]
+        L.append(f"Two-robot capacity along the path (the largest specimen force both robots can exert, as shared in the plan): "
+                 f"min {c['min'] / 1e3:.3f} kN at t = {c['at_s']:.1f} s (simulation clock).")
+    if n.get("yoke_grip_disagreement_m") is not None:
+        L.append(f"Rigid-yoke check: the two grips' displacements along the axis differ by at most {1000 * n['yoke_grip_disagreement_m']:.4f} mm.")
+    for m in n["problems"]:
+        if m.startswith("contact"):
+            continue
+        L.append(f"- {m}")
+    L += ["", f"Wall time {n['wall_s']:.2f} s for {n['simulated_s']:.1f} s simulated. Files: `simulation.csv` (per robot `robot_i_...` columns), "
+          "`force_displacement.png`, `simulation.json` (docs/simulation.md).", ""]
+    return "\n".join(L)

@@ -806,6 +806,9 @@ def write_two_robot_exports(out_dir, cell, motion, robots, plan: SetupPlan, traj
                 "sync": sync_json,
             },
             "placement": _jsonable(plan.to_json()),
+            # the files casp simulate --run reads again (as the one-robot trajectory.json's meta)
+            "cell_file": str(Path(cell.source).resolve()) if getattr(cell, "source", None) else None,
+            "motion_file": str(Path(motion.source).resolve()) if getattr(motion, "source", None) else None,
         }
         stem = f"trajectory_{role}"
         files[f"{stem}.csv"] = write_trajectory_csv(out / f"{stem}.csv", robots[n], trajs[n], rows=rows)

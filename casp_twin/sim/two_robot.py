@@ -49,23 +49,27 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from .compliance import compliance
 from .criteria import CriteriaMonitor, describe
-from .run import LOAD_PHASE, PhaseRef, SimOptions, _specimen_law, _spline, _stiffness, note_contact
+from .run import (
+    LOAD_PHASE,
+    PhaseRef,
+    SimOptions,
+    SimResult,
+    _specimen_law,
+    _spline,
+    _stiffness,
+    note_contact,
+)
 
-__all__ = ["simulate_two_robot", "CSV_PER_ROBOT"]
+__all__ = ["simulate_two_robot"]
 
 COARSE_WITH = ("load", "wait")  # phases the coarse load step may hold (quasi-static)
 _KIN_CRITERIA = ("distance", "angle", "time")  # criteria that a nominal wrench can judge
-CSV_PER_ROBOT = ([f"q{i}_rad" for i in range(1, 7)] + [f"tau{i}_Nm" for i in range(1, 7)]
-                 + ["fx_N", "fy_N", "fz_N", "ta_Nm", "tb_Nm", "tc_Nm"]
-                 + ["dx_m", "dy_m", "dz_m", "drx_rad", "dry_rad", "drz_rad", "travel_m", "margin"])
-
 
 def _say(progress, msg):
     if progress is not None:
@@ -205,27 +209,29 @@ def _interp_rows(x, xp, Y):
     return (1.0 - f) * Y[i - 1] + f * Y[i]
 
 
-def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, opt: SimOptions | None = None,
-                       progress=print) -> dict:
-    """Simulate a two-robot test in PyBullet (module doc) and write its outputs.
+def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOptions | None = None,
+                       progress=print) -> SimResult:
+    """Simulate a two-robot test in PyBullet (module doc); writes nothing (the files:
+    :func:`casp_twin.outputs.simulation.write_files`, called by :mod:`casp_twin.simulate`).
 
     Args:
         cell: the :class:`casp_twin.models.cell.Cell`. motion: the two-robot testing motion.
         robots: placement name -> :class:`casp_twin.models.robot.Robot` (both robots of ``plan``).
         plan: the :class:`casp_twin.models.setup.SetupPlan`.
         trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock.
-        out_dir: where ``simulation.csv``, ``force_displacement.png``, ``simulation.json`` go
-            (and the report section, appended to ``report.md`` there).
         opt: :class:`casp_twin.sim.run.SimOptions` (``retime`` is not used: see the module doc).
 
     Returns:
-        JSON-ready numbers: ``ok``, ``reason``, ``mode``, ``outcome``, ``load_simulated``,
-        ``peak_force_N`` / ``peak_force_at_s``, ``end`` (time, elongation, travel, force and the
-        criterion that ended the test), ``termination``, ``robots`` (per robot: peak
-        ``|tau| / tau_max`` and where, tracking errors per phase, dynamics check, minimum margin,
-        agreement with ``g + J^T w``), ``capacity_along_N``, ``contacts``, ``files``,
-        ``report_section`` (markdown), ``verdict`` (its opening lines) and ``force_timeline``
-        (``{"t": [s], "n": [N]}`` over the load, for the preview's overlay).
+        a :class:`casp_twin.sim.run.SimResult`: ``numbers`` JSON-ready: ``ok``, ``reason``,
+        ``mode``, ``outcome``, ``load_simulated``, ``peak_force_N`` / ``peak_force_at_s``,
+        ``end`` (time, elongation, travel, force and the criterion that ended the test),
+        ``termination``, ``robots`` (per robot: peak ``|tau| / tau_max`` and where, tracking
+        errors per phase, dynamics check, minimum margin, agreement with ``g + J^T w``),
+        ``capacity_along_N`` and ``contacts``; ``columns``: ``robots`` (the names),
+        ``rec`` (the set-up's recorded signals per row: ``t``, ``phase`` (one label per robot),
+        ``travel``, ``elong``, ``F_law``, ``signal``, ``holds``, ``yoke_gap``, ``capacity``) and
+        ``per_robot`` (per robot: ``q``, ``q_ref``, ``tau``, ``w``, ``defl``, ``travel``,
+        ``phase``, ``margin`` per row).
     """
     from scipy.spatial.transform import Rotation
 
@@ -235,11 +241,6 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
 
     opt = opt or SimOptions()
     _check_inputs(plan, trajs, robots)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for f in ("simulation.csv", "force_displacement.png", "simulation.json"):
-        if (out / f).is_file():
-            (out / f).unlink()
     names = plan.robots
     t_clock = np.asarray(trajs[names[0]].t, float)
     mode = plan.mode
@@ -680,11 +681,10 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
         res["capacity_along_N"] = {"min": float(rec["capacity"][kc]), "at_s": float(rec["t"][kc]),
                                    "note": "the largest specimen force both robots can exert along the axis with the planned split "
                                            "(shared) or equal and opposite (opposed), at each recorded load step"}
-    res["force_timeline"] = _force_timeline(rec, load_simulated)
-    _say(progress, "[sim 3/3] simulation.csv, force_displacement.png, simulation.json, report section ...")
-    files = _write_outputs(out, motion, names, rec, rec_r, res)
-    res["files"] = {k: str(v) for k, v in files.items()}
-    return res
+    for ai, n in enumerate(names):
+        rec_r[ai]["margin"] = res["robots"][n].pop("margin")
+    return SimResult(res["ok"], res["reason"], columns={"robots": names, "rec": rec, "per_robot": rec_r}, numbers=res,
+                     termination=fired[1] if fired is not None else None, contacts=res["contacts"])
 
 
 def _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan, pos_end) -> np.ndarray:
@@ -715,21 +715,6 @@ def _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
         caps.append(c_i)
     cap[m] = np.minimum(caps[0], caps[1])
     return cap
-
-
-def _force_timeline(rec, load_simulated: bool, n_max: int = 800) -> dict:
-    """The simulated force along the specimen axis as the preview's overlay reads it (as
-    :func:`casp_twin.sim.force_timeline` for one robot): ``t`` [s, the trajectories' clock] and
-    ``n`` [N] over the load, at most ``n_max`` points; empty when the load was not simulated."""
-    t = np.asarray(rec["t"], float)
-    if not load_simulated or t.size == 0:
-        return {"t": [], "n": []}
-    m = np.flatnonzero([any(x == LOAD_PHASE for x in r) for r in rec["phase"]])
-    if m.size == 0:
-        return {"t": [], "n": []}
-    k = m[np.unique(np.round(np.linspace(0, m.size - 1, min(n_max, m.size))).astype(int))]
-    f = np.asarray(rec["signal"], float)
-    return {"t": np.round(t[k], 4).tolist(), "n": np.round(np.abs(f[k]), 1).tolist()}
 
 
 def _plan_s(a: _Arm, t: float, tau_plan) -> float:
@@ -858,148 +843,3 @@ def _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, 
     nums["reason"] = "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else "")
     nums["problems"] = problems
     return nums
-
-
-def _write_outputs(out: Path, motion, names, rec, rec_r, res) -> dict:
-    from ..outputs.files import atomic_open, atomic_write_text, dumps_strict
-    from ..outputs.simulation import append_report
-
-    files = {}
-    p = out / "simulation.csv"
-    cols = ["t_s"] + [f"{n}_phase" for n in names]
-    for n in names:
-        cols += [f"{n}_{c}" for c in CSV_PER_ROBOT]
-    cols += ["travel_m", "elongation_m", "specimen_force_N", "force_along_N", "capacity_along_N", "criteria_holding"]
-    margins = [res["robots"][n].pop("margin") for n in names]
-    with atomic_open(p, "w") as fh:
-        fh.write(",".join(cols) + "\n")
-        for k in range(len(rec["t"])):
-            parts = [f"{rec['t'][k]:.4f}"] + [str(x) for x in rec["phase"][k]]
-            for ai in range(len(names)):
-                rr = rec_r[ai]
-                num = np.concatenate([rr["q"][k], rr["tau"][k], rr["w"][k], rr["defl"][k], [rr["travel"][k]]])
-                parts += [f"{v:.9g}" for v in num]
-                m = margins[ai][k]
-                parts.append("" if not math.isfinite(m) else f"{m:.6f}")
-            ck = rec["capacity"][k]
-            parts += [f"{rec['travel'][k]:.9g}", f"{rec['elong'][k]:.9g}", f"{rec['F_law'][k]:.9g}", f"{rec['signal'][k]:.9g}",
-                      "" if not math.isfinite(ck) else f"{ck:.6g}", rec["holds"][k]]
-            fh.write(",".join(parts) + "\n")
-    files["simulation.csv"] = p
-    files["force_displacement.png"] = _plot(out / "force_displacement.png", motion, names, rec, rec_r, res)
-    section = report_section(res, names)
-    res["report_section"] = section
-    res["verdict"] = section.split("\n")[2:3] + [ln for ln in section.split("\n")[4:6] if ln]
-    files["simulation.json"] = out / "simulation.json"
-    atomic_write_text(files["simulation.json"], dumps_strict(res, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
-    append_report(out / "report.md", section)
-    files["report.md"] = out / "report.md"
-    return files
-
-
-def _plot(path: Path, motion, names, rec, rec_r, res) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..outputs.files import atomic_path
-
-    t = np.asarray(rec["t"], float)
-    labs = np.asarray(rec["phase"], dtype=object).reshape(-1, len(names)) if t.size else np.zeros((0, 2), dtype=object)
-    load = np.array([any(x == LOAD_PHASE for x in r) for r in labs], dtype=bool) if t.size else np.zeros(0, bool)
-    fig, ax = plt.subplots(1, 1, figsize=(8, 6), dpi=110)
-    u = res.get("load_axis_cell")
-    if load.any() and res["load_simulated"]:
-        e = 1000 * np.asarray(rec["elong"], float)[load]
-        tr = 1000 * np.asarray(rec["travel"], float)[load]
-        f = np.asarray(rec["signal"], float)[load] / 1e3
-        ax.plot(e, f, color="C0", lw=2, label="specimen: force (both sensors, along the axis) vs elongation")
-        ax.plot(tr, f, color="C0", lw=1, ls="--", label="force vs rigid-robot travel")
-        for ai, n in enumerate(names):
-            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
-            fa = np.abs(w[:, :3] @ np.asarray(u)) / 1e3 if u is not None else np.linalg.norm(w[:, :3], axis=1) / 1e3
-            ax.plot(tr, fa, lw=1, color=f"C{ai + 1}", label=f"{n}: its sensor along the axis vs travel")
-        cap = np.asarray(rec["capacity"], float)[load] / 1e3
-        if np.isfinite(cap).any():
-            ax.plot(tr, cap, color="C3", lw=1.5, label="two-robot capacity along the path (vs travel; "
-                    + ("planned split" if res["mode"] == "shared" else "equal and opposite") + ")")
-        term = res.get("termination")
-        if term:
-            ax.plot([1000 * term["elongation_m"]], [term["force_along_N"] / 1e3], "k*", ms=14,
-                    label=f"termination: set {term['set']} ({term['criteria']}) at {term['t_s']:.1f} s")
-        ax.set_xlabel("specimen elongation (solid) / travel (dashed, thin) [mm]")
-        ax.set_ylabel("force along the specimen axis [kN]")
-        ax.set_xlim(left=0)
-        ax.set_ylim(bottom=0)
-    elif load.any():
-        for ai, n in enumerate(names):
-            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
-            tr = 1000 * np.asarray(rec_r[ai]["travel"], float)[load]
-            ax.plot(tr, np.linalg.norm(w[:, :3], axis=1) / 1e3, lw=1.5, color=f"C{ai + 1}", label=f"{n}: |force| of its sensor vs its travel")
-        ax.set_xlabel("travel along the robot's own load path [mm]")
-        ax.set_ylabel("sensor force magnitude [kN] (planned nominal wrench)")
-        ax.text(0.5, 0.5, "load not simulated (no specimen law)", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
-    else:
-        ax.text(0.5, 0.5, "no load phase simulated", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
-    ax.grid(True, alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, fontsize=8)
-    ax.set_title(f"simulated two-robot test ({res['mode']}): {motion.name}")
-    fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
-        plt.close(fig)
-    return path
-
-
-def report_section(n: dict, names) -> str:
-    """The report section (markdown) of a two-robot simulation."""
-    from ..outputs.simulation import SECTION
-
-    L = [SECTION + ": two robots", ""]
-    L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + n['reason']}**")
-    L.append("")
-    e = n.get("end")
-    if n["load_simulated"] and e:
-        pk = n.get("peak_force_N")
-        what = "both sensors, moved to the load point" if n["mode"] == "shared" else "the moving robot's sensor"
-        L.append(f"Outcome: {n['outcome']}. Peak force {pk / 1e3:.3f} kN ({what}, along the specimen axis) at t = {n['peak_force_at_s']:.2f} s (simulation clock); "
-                 f"the test ended at t = {e['t_s']:.2f} s of the load (clock {e['t_clock_s']:.2f} s) at {1000 * e['elongation_m']:.3f} mm elongation, "
-                 f"{1000 * e['travel_m']:.3f} mm travel: {e['ended_by']}.")
-    else:
-        L.append(f"Outcome: {n['outcome']}.")
-    if n["load_simulated"] and n.get("load_note"):
-        L.append(f"Note: {n['load_note']}.")
-    L.append("")
-    L += ["| robot | peak abs(tau)/tau_max | min margin (load) | max joint error [rad] | max TCP error [mm] | vs g + J^T w |", "|---|---|---|---:|---:|---|"]
-    for nm in names:
-        r = n["robots"][nm]
-        mm = f"{r['min_margin']:.3f} (A{r['min_margin_joint']}) at t = {r['min_margin_at_s']:.1f} s" if r.get("min_margin") is not None else "n/a"
-        sa = r.get("static_agreement")
-        sa_t = f"max {sa['max_abs_Nm']:.2f} N*m ({100 * sa['max_relative']:.3f} % rel.)" if sa else "n/a"
-        L.append(f"| {nm} | {r['peak_tau_ratio']:.3f} (A{r['peak_tau_joint']}) at t = {r['peak_tau_at_s']:.2f} s | {mm} | "
-                 f"{r['max_joint_error_rad']:.2e} | {1000 * r.get('max_tcp_error_m', 0.0):.4f} | {sa_t} |")
-    L.append("")
-    L.append(f"Contacts other than each jaw and the body it grips (PyBullet, every step, both robots): {len(n['contacts'])}.")
-    for ct in n["contacts"][:20]:
-        L.append(f"- {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} from t = {ct['t_first_s']:.3f} s to {ct['t_last_s']:.3f} s "
-                 f"({ct['steps']} steps), deepest {1000 * ct['min_distance_m']:.1f} mm")
-    if n.get("criteria_not_evaluated"):
-        L.append("Termination sets not evaluated (a nominal wrench cannot judge force, torque or fracture): "
-                 + "; ".join(f"set {c['set']} ({c['criteria']})" for c in n["criteria_not_evaluated"]) + ".")
-    if n.get("capacity_along_N"):
-        c = n["capacity_along_N"]
-        L.append(f"Two-robot capacity along the path (the largest specimen force both robots can exert, as shared in the plan): "
-                 f"min {c['min'] / 1e3:.3f} kN at t = {c['at_s']:.1f} s (simulation clock).")
-    if n.get("yoke_grip_disagreement_m") is not None:
-        L.append(f"Rigid-yoke check: the two grips' displacements along the axis differ by at most {1000 * n['yoke_grip_disagreement_m']:.4f} mm.")
-    for m in n["problems"]:
-        if m.startswith("contact"):
-            continue
-        L.append(f"- {m}")
-    L += ["", f"Wall time {n['wall_s']:.2f} s for {n['simulated_s']:.1f} s simulated. Files: `simulation.csv` (per robot `robot_i_...` columns), "
-          "`force_displacement.png`, `simulation.json` (docs/simulation.md).", ""]
-    return "\n".join(L)
