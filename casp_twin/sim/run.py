@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..models.material import BUNDLED, SpecimenLaw
+from .arm import clip_torque, load_numbers, motor_torque, qdd_command, tcp_errors, tcp_wrench
 from .compliance import compliance
 from .criteria import CriteriaMonitor
 
@@ -314,23 +315,14 @@ def simulate(cell, robots: dict, robot_name: str, scene: dict, refs: list[PhaseR
                     if u_t is not None:
                         w_spec[3:] = Tq * u_t
                     tw.apply_tcp_wrench(robot_name, -w_spec[:3], -w_spec[3:], T=T)
-                if is_load:  # deadbeat position hold: q reaches q_ref at the end of the step
-                    qdd_cmd = (QR[min(k + 1, n)] - q - qd * step) / step**2
-                else:
-                    qdd_cmd = QDDR[k] + kp * (qr - q) + kd * (QDR[k] - qd)
-                off = cb.torque_offset(q[None])[0] if cb is not None else np.zeros(6)
-                tau_m = tw.inverse_dynamics(robot_name, q, qd, qdd_cmd) + off + J.T @ w_spec
-                clipped = np.clip(tau_m, -tau_max, tau_max)
-                if np.any(clipped != tau_m):
+                qdd_cmd = qdd_command(is_load, QR, QDR, QDDR, k, n, q, qd, step, kp, kd)
+                tau_m, off = motor_torque(tw, robot_name, cb, q, qd, qdd_cmd, J, w_spec)
+                clipped, hit = clip_torque(tau_m, tau_max)
+                if hit:
                     ph_num["clipped_steps"] += 1
                 tw.step(robot_name, clipped - off)
                 # sensor: parent (flange) on the tool, tool COM frame -> robot on specimen at the TCP
-                F_p, M_p, c_w = tw.sensor_wrench_world(robot_name)
-                T_tcp_w = tw.T_world_base(robot_name) @ T
-                f_w = F_p + m_tool * g_world
-                r_ = c_w - T_tcp_w[:3, 3]
-                m_w = M_p + np.array([r_[1] * f_w[2] - r_[2] * f_w[1], r_[2] * f_w[0] - r_[0] * f_w[2], r_[0] * f_w[1] - r_[1] * f_w[0]])
-                w_sensor = np.concatenate([R_wb.T @ f_w, R_wb.T @ m_w])
+                w_sensor = tcp_wrench(tw, robot_name, m_tool, g_world, (tw.T_world_base(robot_name) @ T)[:3, 3], R_wb)
                 for c in tw.contacts(robot_name):
                     note_contact(contacts, (c.body_a, c.link_a, c.body_b, c.link_b, ref.name), c, t + step, phase=ref.name)
                 held = []
@@ -421,16 +413,8 @@ def _summarise(res: SimResult, robot, tau_max, sets, law, k_joint, u_f, u_t) -> 
     c = res.columns
     nums = res.numbers
     per = nums["phases"]
-    # TCP tracking error on the recorded samples
-    if c["t"].size:
-        T = robot.fk(c["q"], check=False)
-        Tr = robot.fk(c["q_ref"], check=False)
-        e_tcp = np.linalg.norm(T[:, :3, 3] - Tr[:, :3, 3], axis=1)
-        ph = np.asarray(c["phase"], dtype=object)
-        for name in per:
-            m = ph == name
-            if m.any():
-                per[name]["max_tcp_error_m"] = float(e_tcp[m].max())
+    if c["t"].size:  # TCP tracking error on the recorded samples
+        tcp_errors(robot, c["q"], c["q_ref"], c["phase"], per)
     term = res.termination
     if term is not None:
         nums["termination"] = {"set": term.set_index + 1, "criteria": describe(term.criteria), "t_s": term.t,
@@ -459,22 +443,9 @@ def _summarise(res: SimResult, robot, tau_max, sets, law, k_joint, u_f, u_t) -> 
             nums["termination"].update({"travel_m": float(c["travel"][load][kk]), "elongation_m": float(c["elong"][load][kk]),
                                         "force_N": float(fmag[kk]), "force_along_N": float(c["f_along"][load][kk]),
                                         "twist_rad": float(c["twist"][load][kk]), "torque_Nm": float(tmag[kk])})
-        marg, lim, _ = robot.wrench_margin(q, w, check=False)
-        km = int(np.argmin(marg))
-        nums["min_margin"] = float(marg[km])
-        nums["min_margin_at_s"] = float(c["t"][load][km])
-        nums["min_margin_joint"] = int(lim[km]) + 1 if lim[km] >= 0 else None
-        # simulated motor torques vs the static model g + c + J^T w
-        g = robot.gravity_torque(q, counterbalance=True, check=False)
-        J = robot.jacobian(q, check=False)
-        tau_static = g + np.einsum("nij,ni->nj", J, w)
-        d = np.abs(c["tau"][load] - tau_static)
-        nums["static_agreement"] = {
-            "max_abs_Nm": float(d.max()),
-            "max_of_limit": float((d / tau_max).max()),
-            "max_relative": float((d / np.maximum(np.abs(tau_static), 0.05 * tau_max)).max()),
-        }
-        c["margin"][load] = np.where(np.isfinite(marg), marg, np.nan)
+        # the smallest margin; simulated motor torques vs the static model g + c + J^T w
+        ln, c["margin"][load] = load_numbers(robot, c["t"][load], q, w, c["tau"][load], tau_max)
+        nums.update(ln)
         # capacity along the path: the largest force along the pull (with the measured torque
         # scaled alike) the joints can exert at each instant: the margin of the unit pull
         if u_f is not None:

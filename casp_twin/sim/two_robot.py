@@ -53,8 +53,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from .arm import block_rot, clip_torque, motor_torque, move_wrench, qdd_command, tcp_wrench
 from .compliance import compliance
-from .criteria import CriteriaMonitor, describe
+from .criteria import CriteriaMonitor
 from .run import (
     LOAD_PHASE,
     PhaseRef,
@@ -65,6 +66,7 @@ from .run import (
     _stiffness,
     note_contact,
 )
+from .setup_numbers import capacity, interp_rows, plan_s, summarise
 
 __all__ = ["simulate_two_robot"]
 
@@ -74,22 +76,6 @@ _KIN_CRITERIA = ("distance", "angle", "time")  # criteria that a nominal wrench 
 def _say(progress, msg):
     if progress is not None:
         progress(msg)
-
-
-def _B(R) -> np.ndarray:
-    B = np.zeros((6, 6))
-    B[:3, :3] = B[3:, 3:] = R
-    return B
-
-
-def _cross(a, b) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _move(w, p_from, p_to) -> np.ndarray:
-    """The wrench ``w (6,)`` at ``p_from`` as a wrench about ``p_to`` (same axes)."""
-    w = np.asarray(w, float)
-    return np.concatenate([w[:3], w[3:] + _cross(np.asarray(p_from, float) - np.asarray(p_to, float), w[:3])])
 
 
 @dataclass
@@ -198,17 +184,6 @@ def _frame_robot(motion, names) -> str:
     return r if r in names else names[0]
 
 
-def _interp_rows(x, xp, Y):
-    """Rows of ``Y (S, 6)`` at ``x`` on the ascending grid ``xp (S,)`` (held beyond its ends)."""
-    if len(xp) < 2 or x <= xp[0]:
-        return np.array(Y[0], float)
-    if x >= xp[-1]:
-        return np.array(Y[-1], float)
-    i = int(np.searchsorted(xp, x, side="right"))
-    f = (x - xp[i - 1]) / (xp[i] - xp[i - 1])
-    return (1.0 - f) * Y[i - 1] + f * Y[i]
-
-
 def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOptions | None = None,
                        progress=print) -> SimResult:
     """Simulate a two-robot test in PyBullet (module doc); writes nothing (the files:
@@ -301,12 +276,12 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
     lam = (0.5, 0.5)
     if mode == "shared":
         P0 = [np.asarray(plan.parts[i].T_cell_start, float)[:3, 3] for i in range(2)]
-        W_req = _move(Wp[0][0], P0[0], p_load0) + _move(Wp[1][0], P0[1], p_load0)
+        W_req = move_wrench(Wp[0][0], P0[0], p_load0) + move_wrench(Wp[1][0], P0[1], p_load0)
         F_req = float((W_req - W_yoke)[:3] @ u) if u is not None else None
         f1, f2 = (float(Wp[i][0][:3] @ u) if u is not None else 0.5 for i in range(2))
         a1 = f1 / (f1 + f2) if abs(f1 + f2) > 1e-9 else 0.5
         c = a1 * P0[0] + (1 - a1) * P0[1]
-        wy_c = _move(W_yoke, p_load0, c)
+        wy_c = move_wrench(W_yoke, p_load0, c)
         Y = [a1 * wy_c, (1 - a1) * wy_c]
         d = P0[1] - P0[0]
         l1 = float((P0[1] - p_load0) @ d / (d @ d)) if d @ d > 0 else 0.5
@@ -502,12 +477,12 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                     p_load = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
                     travel = float(u @ (p_load - p_load0))
                     yoke_gap = float(u @ ((Tc[0][:3, 3] - arms[0].T_start_cell[:3, 3]) - (Tc[1][:3, 3] - arms[1].T_start_cell[:3, 3])))
-                    s_plan = _plan_s(a1, t, tau_plan)
-                    wpl = [_interp_rows(s_plan, tau_plan, Wp[i]) for i in range(2)]
+                    s_plan = plan_s(a1, t, tau_plan)
+                    wpl = [interp_rows(s_plan, tau_plan, Wp[i]) for i in range(2)]
                     c_ax = 0.0
                     for ai, a in enumerate(arms):
                         if C[ai] is not None:
-                            w_unit_b = _B(a.R_cb.T) @ ((wpl[ai] - Y[ai]) / F_req)
+                            w_unit_b = block_rot(a.R_cb.T) @ ((wpl[ai] - Y[ai]) / F_req)
                             c_ax += lam[ai] * float(u @ (a.R_cb @ (C[ai] @ w_unit_b)[:3]))
                     elong, _ = law.solve_series(travel, max(c_ax, 0.0))
                     F, _ = law.commit(elong, 0.0, t)
@@ -531,7 +506,7 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                 elif attached and not load_simulated:
                     for ai, a in enumerate(arms):
                         if grip_now[ai]:
-                            w_cell[ai] = _interp_rows(_plan_s(a, t, tau_plan), tau_plan, Wp[ai])
+                            w_cell[ai] = interp_rows(plan_s(a, t, tau_plan), tau_plan, Wp[ai])
                     travel = trav_r[mover]
                 if mode == "shared" and yoke_mass > 0 and detached:
                     held = [ai for ai in range(2) if grip_now[ai]]
@@ -539,32 +514,24 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                         hi_ = held[0]
                         Trel = Tc[0] @ arms[0].T_start_inv
                         p_c = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
-                        w_cell[hi_] = _move(W_yoke, p_c, Tc[hi_][:3, 3])
+                        w_cell[hi_] = move_wrench(W_yoke, p_c, Tc[hi_][:3, 3])
                     elif len(held) == 2:
                         w_cell = [Y[0].copy(), Y[1].copy()]
                 taus = {}
                 for ai, a in enumerate(arms):
                     q, qd = st[ai]
-                    QR, QDR, QDDR = REF[ai]
-                    if coarse:
-                        qdd_cmd = (QR[min(k + 1, n)] - q - qd * step) / step**2
-                    else:
-                        qdd_cmd = QDDR[k] + kp * (QR[k] - q) + kd * (QDR[k] - qd)
-                    off = a.cb.torque_offset(q[None])[0] if a.cb is not None else np.zeros(6)
-                    tau_m = tw.inverse_dynamics(a.name, q, qd, qdd_cmd) + off
+                    qdd_cmd = qdd_command(coarse, *REF[ai], k, n, q, qd, step, kp, kd)
+                    wb = None
                     if w_cell[ai].any():
-                        wb = _B(a.R_cb.T) @ w_cell[ai]
+                        wb = block_rot(a.R_cb.T) @ w_cell[ai]
                         tw.apply_tcp_wrench(a.name, -wb[:3], -wb[3:], T=Tb[ai])
                         if J[ai] is None:
                             J[ai] = tw.tcp_jacobian(a.name, q)
-                        tau_m = tau_m + J[ai].T @ wb
-                    r_ = np.abs(tau_m) / a.tau_max
-                    if r_.max() > 1.0:
+                    tau_m, off = motor_torque(tw, a.name, a.cb, q, qd, qdd_cmd, J[ai], wb)
+                    clipped, hit = clip_torque(tau_m, a.tau_max)
+                    if hit:
                         a.per[labs[ai]]["clipped_steps"] += 1
-                        clipped = np.clip(tau_m, -a.tau_max, a.tau_max)
-                        r_ = np.minimum(r_, 1.0)
-                    else:
-                        clipped = tau_m
+                    r_ = np.abs(clipped) / a.tau_max
                     better = r_ > a.peak_ratio
                     if better.any():
                         a.peak_ratio = np.where(better, r_, a.peak_ratio)
@@ -581,10 +548,7 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                 w_sens = [np.zeros(6), np.zeros(6)]
                 if in_load or record:
                     for ai, a in enumerate(arms):
-                        F_p, M_p, c_w = tw.sensor_wrench_world(a.name)
-                        f_w = F_p + a.m_tool * g_world
-                        m_w = M_p + _cross(c_w - p_now[ai][:3, 3], f_w)
-                        w_sens[ai] = np.concatenate([a.R_cb.T @ f_w, a.R_cb.T @ m_w])
+                        w_sens[ai] = tcp_wrench(tw, a.name, a.m_tool, g_world, p_now[ai][:3, 3], a.R_cb)
                 pair_seen = set()
                 for a in arms:
                     for c in tw.contacts(a.name):
@@ -601,11 +565,11 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                         # both sensors moved to the load point, less the yoke's weight (tared with the yoke held)
                         Trel = p_now[0] @ arms[0].T_start_inv
                         p_l = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
-                        W_sig = sum(_move(_B(a.R_cb) @ w_sens[ai], p_now[ai][:3, 3], p_l) for ai, a in enumerate(arms))
+                        W_sig = sum(move_wrench(block_rot(a.R_cb) @ w_sens[ai], p_now[ai][:3, 3], p_l) for ai, a in enumerate(arms))
                         if attached:
                             W_sig = W_sig - W_yoke
                     else:  # opposed: the moving robot's sensor; no law: that robot's own
-                        W_sig = _B(arms[mover].R_cb) @ w_sens[mover]
+                        W_sig = block_rot(arms[mover].R_cb) @ w_sens[mover]
                     signal = float(W_sig[:3] @ u) if u is not None else float(np.linalg.norm(W_sig[:3]))
                 if in_load and not test_over and load_t0 is not None:
                     t_load = t - load_t0
@@ -614,9 +578,9 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                             W, dist, ang = W_sig, travel, 0.0
                         else:
                             ri = rs[0]
-                            W = _B(arms[ri].R_cb) @ w_sens[ri]
+                            W = block_rot(arms[ri].R_cb) @ w_sens[ri]
                             dist, ang = trav_r[ri], _angle(arms[ri], Tb[ri], Rotation)
-                        w_load = _B(R_load.T @ R_frame.T) @ W
+                        w_load = block_rot(R_load.T @ R_frame.T) @ W
                         hs = mon.update(t_load, w_load, dist, ang)
                         held_sets += [idx[h] for h in hs]
                         if mon.fired is not None and fired is None:
@@ -672,9 +636,9 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
     for a in arms:
         for v in a.per.values():
             v["rt_factor"] = v["simulated_s"] / v["wall_s"] if v.get("wall_s") else None
-    rec["capacity"] = _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
+    rec["capacity"] = capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
                                 pos_end if (mode == "opposed" and load_simulated) else None)
-    res = _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
+    res = summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
                      dyn, dyn_fail, Wp, Y, F_req, tau_plan, mode, yoke_mass)
     if np.isfinite(rec["capacity"]).any():
         kc = int(np.nanargmin(rec["capacity"]))
@@ -687,159 +651,8 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
                      termination=fired[1] if fired is not None else None, contacts=res["contacts"])
 
 
-def _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan, pos_end) -> np.ndarray:
-    """Per recorded step: the largest specimen force [N] along the axis the two robots can exert
-    (NaN outside the load): shared, each robot its planned share per newton plus its share of
-    the yoke's weight; opposed, ``+F u`` and ``-F u``; the smaller of the two robots' limits."""
-    from ..kernels.statics import wrench_margin
-
-    t = np.asarray(rec["t"], float)
-    cap = np.full(t.size, np.nan)
-    if not load_simulated or t.size == 0 or u is None:
-        return cap
-    m = np.array([any(x == LOAD_PHASE for x in r) for r in rec["phase"]], dtype=bool)
-    if not m.any():
-        return cap
-    caps = []
-    for ai, a in enumerate(arms):
-        q = np.asarray(rec_r[ai]["q"], float).reshape(-1, 6)[m]
-        J = a.robot.jacobian(q, check=False)
-        g = a.robot.gravity_torque(q, counterbalance=True, check=False)
-        Bt = _B(a.R_cb.T)
-        if mode == "shared":
-            wu = np.array([Bt @ ((_interp_rows(_plan_s(arms[0], tk, tau_plan), tau_plan, Wp[ai]) - Y[ai]) / F_req) for tk in t[m]])
-            g = g + np.einsum("nij,i->nj", J, Bt @ Y[ai])
-        else:
-            wu = np.tile(np.r_[a.R_cb.T @ (u if ai == pos_end else -u), 0.0, 0.0, 0.0], (q.shape[0], 1))
-        c_i, _ = wrench_margin(J, g, a.robot.tau_min, a.robot.tau_max, wu)
-        caps.append(c_i)
-    cap[m] = np.minimum(caps[0], caps[1])
-    return cap
-
-
-def _plan_s(a: _Arm, t: float, tau_plan) -> float:
-    """The load's motion time of robot ``a`` at clock time ``t`` (its load phase's ``s``; else
-    the time since its load started)."""
-    if a.load_s is not None:
-        return float(np.interp(t, a.load_s[0], a.load_s[1]))
-    return max(0.0, t - (a.load_t0 or 0.0))
-
-
 def _angle(a: _Arm, Tb, Rotation) -> float:
     c = next((c for c in a.comps if c.angular), None)
     if c is None or a.R_start_base is None:
         return 0.0
     return float(Rotation.from_matrix(Tb[:3, :3] @ a.R_start_base.T).as_rotvec() @ np.asarray(c.axis))
-
-
-def _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
-               dyn, dyn_fail, Wp, Y, F_req, tau_plan, mode, yoke_mass) -> dict:
-    t = np.asarray(rec["t"], float)
-    labs = np.asarray(rec["phase"], dtype=object).reshape(-1, 2) if t.size else np.zeros((0, 2), dtype=object)
-    load_rows = np.array([any(x == LOAD_PHASE for x in r) for r in labs], dtype=bool) if t.size else np.zeros(0, bool)
-    signal = np.asarray(rec["signal"], float)
-    problems = list(dyn_fail)
-    nums["load_simulated"] = bool(load_simulated)
-    nums["load_note"] = law_note
-    nums["specimen_law"] = law is not None
-    nums["load_axis_cell"] = None if u is None else [float(v) for v in u]
-    nums["load_start_s"] = load_t0
-    nums["yoke_mass_kg"] = yoke_mass
-    nums["required_force_N"] = F_req
-    if skipped:
-        nums["criteria_not_evaluated"] = [{"set": i + 1, "criteria": describe(all_sets[i])} for i in skipped]
-    # termination
-    term = None
-    if fired is not None:
-        _, tm, gi = fired
-        kk = int(np.argmin(np.abs(t - (tm.t + load_t0)))) if t.size else 0
-        term = {"set": gi + 1, "criteria": describe(all_sets[gi]), "t_s": tm.t, "t_clock_s": tm.t + load_t0,
-                "travel_m": float(rec["travel"][kk]), "elongation_m": float(rec["elong"][kk]),
-                "force_along_N": float(signal[kk]), "specimen_force_N": float(rec["F_law"][kk])}
-    nums["termination"] = term
-    if load_rows.any():
-        sig = signal[load_rows]
-        k = int(np.argmax(np.abs(sig)))
-        nums["peak_force_N"] = float(abs(sig[k])) if load_simulated else None
-        nums["peak_force_at_s"] = float(t[load_rows][k]) if load_simulated else None
-        Fl = np.asarray(rec["F_law"], float)[load_rows]
-        nums["peak_specimen_force_N"] = float(np.abs(Fl).max()) if load_simulated else None
-        kl = np.flatnonzero(load_rows)[-1]
-        nums["end"] = {"t_s": float(t[kl] - load_t0), "t_clock_s": float(t[kl]), "elongation_m": float(rec["elong"][kl]),
-                       "travel_m": float(rec["travel"][kl]), "force_along_N": float(signal[kl]),
-                       "ended_by": (f"termination set {term['set']}: {term['criteria']}" if term else "the end of the load path (no termination set held)")}
-        gap = np.abs(np.asarray(rec["yoke_gap"], float)[load_rows])
-        if mode == "shared":
-            nums["yoke_grip_disagreement_m"] = float(gap.max())
-    else:
-        nums["peak_force_N"] = None
-        nums["end"] = None
-    broken = bool(law is not None and law.state.broken)
-    nums["specimen_broken"] = broken
-    if not load_simulated:
-        outcome = law_note
-    elif term is not None:
-        outcome = ("the specimen broke; " if broken else "") + f"termination set {term['set']} ({term['criteria']}) ended the test"
-    elif load_rows.any():
-        outcome = "no termination set held: the whole load path ran" + ("; the specimen broke" if broken else "")
-    else:
-        outcome = "no load phase simulated"
-    nums["outcome"] = outcome
-    # per robot
-    for ai, a in enumerate(arms):
-        rr = rec_r[ai]
-        q = np.asarray(rr["q"], float).reshape(-1, 6)
-        qr = np.asarray(rr["q_ref"], float).reshape(-1, 6)
-        tau = np.asarray(rr["tau"], float).reshape(-1, 6)
-        w = np.asarray(rr["w"], float).reshape(-1, 6)
-        ph = np.asarray(rr["phase"], dtype=object)
-        rn: dict = {"phases": a.per, "dynamics": dyn.get(a.name, {})}
-        j = int(np.argmax(a.peak_ratio))
-        rn["peak_tau_ratio"] = float(a.peak_ratio[j])
-        rn["peak_tau_joint"] = j + 1
-        rn["peak_tau_at_s"] = float(a.peak_at[j])
-        rn["peak_tau_ratio_per_joint"] = a.peak_ratio.tolist()
-        rn["max_joint_error_rad"] = max((v["max_joint_error_rad"] for v in a.per.values()), default=0.0)
-        if q.shape[0]:
-            T = a.robot.fk(q, check=False)
-            Tr = a.robot.fk(qr, check=False)
-            e = np.linalg.norm(T[:, :3, 3] - Tr[:, :3, 3], axis=1)
-            for name in a.per:
-                m = ph == name
-                if m.any():
-                    a.per[name]["max_tcp_error_m"] = float(e[m].max())
-            rn["max_tcp_error_m"] = float(e.max())
-        m = ph == LOAD_PHASE
-        rn["margin"] = np.full(q.shape[0], np.nan)
-        if m.any():
-            marg, lim, _ = a.robot.wrench_margin(q[m], w[m], check=False)
-            km = int(np.argmin(marg))
-            rn["min_margin"] = float(marg[km])
-            rn["min_margin_at_s"] = float(t[m][km])
-            rn["min_margin_joint"] = int(lim[km]) + 1 if lim[km] >= 0 else None
-            rn["margin"][m] = np.where(np.isfinite(marg), marg, np.nan)
-            g = a.robot.gravity_torque(q[m], counterbalance=True, check=False)
-            Jm = a.robot.jacobian(q[m], check=False)
-            ts = g + np.einsum("nij,ni->nj", Jm, w[m])
-            d = np.abs(tau[m] - ts)
-            rn["static_agreement"] = {"max_abs_Nm": float(d.max()), "max_of_limit": float((d / a.tau_max).max()),
-                                      "max_relative": float((d / np.maximum(np.abs(ts), 0.05 * a.tau_max)).max())}
-            fa = w[m][:, :3] @ (a.R_cb.T @ u) if u is not None else np.linalg.norm(w[m][:, :3], axis=1)
-            rn["peak_force_along_N"] = float(np.abs(fa).max())
-            if load_simulated and rn["min_margin"] < 1.0:
-                problems.append(f"{a.name}: the simulated test exceeds its joint torque limits (margin {rn['min_margin']:.3f} at t = {rn['min_margin_at_s']:.1f} s)")
-            if not load_simulated and rn["min_margin"] < 1.0:
-                problems.append(f"{a.name}: its planned nominal wrench exceeds its joint torque limits (margin {rn['min_margin']:.3f} at t = {rn['min_margin_at_s']:.1f} s)")
-        clipped = {k: v["clipped_steps"] for k, v in a.per.items() if v["clipped_steps"]}
-        if clipped:
-            problems.append(f"{a.name}: the controller hit an effort limit in " + ", ".join(f"{k} ({v} steps)" for k, v in clipped.items()))
-        nums["robots"][a.name] = rn
-    cl = sorted(contacts.values(), key=lambda c: c["t_first_s"])
-    for ct in cl:
-        problems.append(f"contact {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} at t = {ct['t_first_s']:.3f} s "
-                        f"({', '.join(f'{k} {v}' for k, v in ct['phases'].items())})")
-    nums["contacts"] = cl
-    nums["ok"] = not problems
-    nums["reason"] = "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else "")
-    nums["problems"] = problems
-    return nums
