@@ -233,9 +233,11 @@ def _cell_motion(path: Path, meta: dict, cell, motion):
     return cell, motion, {pl.name: robot_for_placement(pl) for pl in cell.robots}
 
 
-def _phases_from_file(data: dict) -> list:
+def _phases_from_file(data: dict, load_tau=None) -> list:
     """The timed phases of a trajectory file: each run of one label a phase (its first sample
-    the previous phase's last), velocities and accelerations from a cubic spline."""
+    the previous phase's last), velocities and accelerations from a cubic spline; ``load_tau``:
+    ``(t (K,), tau (K,))``, the load's motion time [s] from its start, given to the load
+    phase as its path parameter at its samples (a set-up's planned wrenches run on it)."""
     from scipy.interpolate import CubicSpline
 
     from .engines.timing import TimedPhase
@@ -249,8 +251,25 @@ def _phases_from_file(data: dict) -> list:
             qd, qdd = sp(tt, 1), sp(tt, 2)
         else:
             qd = qdd = np.zeros_like(r.q)
-        phases.append(TimedPhase(phase=r.name, t=tt, q=r.q, qd=qd, qdd=qdd))
+        s = np.interp(tt, *load_tau) if (load_tau is not None and r.name == "load") else None
+        phases.append(TimedPhase(phase=r.name, t=tt, q=r.q, qd=qd, qdd=qdd, s=s))
     return phases
+
+
+def _load_motion_time(plan, robots: dict, data: dict):
+    """The load's motion time ``tau(t)`` of a set-up's dry run, ``(t (K,), tau (K,))`` [s]:
+    the profile both robots' loads follow (:func:`casp_twin.engines.timing.motion_profile`
+    of every robot's load components, the trajectory's period; the load's acceleration and
+    jerk limits do not depend on the velocity override). The trajectory files hold the load
+    at the export period only; this puts the planned wrenches at the dry run's instants."""
+    from .engines.timing import TimingLimits, motion_profile
+
+    comps = [c for ld in plan.loads for c in ld.components]
+    period = data.get("period_s")
+    if not comps or not (isinstance(period, (int, float)) and period > 0):
+        return None
+    t, tau, _ = motion_profile(comps, TimingLimits.for_robot(robots[plan.robots[0]], period=float(period)), duration=plan.duration)
+    return np.asarray(t, float), np.asarray(tau, float)
 
 
 def _simulate_setup_dir(d: Path, cell, motion, options, progress):
@@ -270,7 +289,8 @@ def _simulate_setup_dir(d: Path, cell, motion, options, progress):
     if getattr(motion, "two_robot", None) is None:
         raise InputError(f"--run {d}: a two-robot dry run, but motion {motion.name} has no two_robot block")
     plan = _plan_of_run(d, cell, motion)
-    trajs = {m["two_robot"]["robot"]: DryRunTrajectory.concat(_phases_from_file(dt)) for m, dt in zip(metas, datas, strict=True)}
+    tau = _load_motion_time(plan, robots, datas[0])
+    trajs = {m["two_robot"]["robot"]: DryRunTrajectory.concat(_phases_from_file(dt, tau)) for m, dt in zip(metas, datas, strict=True)}
     missing = [n for n in plan.robots if n not in trajs]
     if missing:
         raise InputError(f"--run {d}: no trajectory file for {', '.join(missing)} of the set-up")
