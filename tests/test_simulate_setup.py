@@ -78,3 +78,30 @@ def test_simulate_run_of_a_two_robot_directory_gives_the_dry_runs_numbers(shared
     rows = (out / "simulation.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,robot_1_phase,robot_2_phase,robot_1_q1_rad") and len(rows) > 100
 
+
+
+def _two_robot_dir(tmp_path, motion, placement):
+    d = tmp_path / "run"
+    d.mkdir()
+    meta = {"two_robot": {"robot": "robot_1", "role": "robot_1"}, "cell_file": str(ROOT / "scenes" / "dual_cell.yaml"),
+            "motion_file": str(ROOT / "scenes" / "motions" / motion)}
+    (d / "trajectory_robot_1.json").write_text(json.dumps({"t": [0.0, 0.012], "phase": ["approach"] * 2, "q": [[0.0] * 6] * 2, "meta": meta}))
+    if placement is not None:
+        (d / "placement.json").write_text(json.dumps(placement))
+    return d
+
+
+@pytest.mark.parametrize("motion, placement, match", [
+    ("tensile_60kN_shared.yaml", {"placement_search": {"feasible": False}}, "holds no two_robot_placement"),
+    ("tensile_60kN_shared.yaml", None, "cannot read placement.json"),
+    ("tensile_25kN.yaml", {}, "has no two_robot block"),
+])
+def test_simulate_run_of_a_two_robot_directory_says_what_is_missing(tmp_path, capsys, motion, placement, match):
+    """A directory without the set-up's placement (the dry run found none), or of a motion
+    without a two_robot block: exit 2 and one line that says which."""
+    from casp_twin.cli import main
+
+    d = _two_robot_dir(tmp_path, motion, placement)
+    assert main(["simulate", "--run", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1
