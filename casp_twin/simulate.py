@@ -1,7 +1,14 @@
-"""The simulation step of a dry run, and ``casp simulate --run DIR``: the dynamics check (and
-retiming), the physics replay of :mod:`casp_twin.sim`, then its files and report section
-(:mod:`casp_twin.outputs.simulation`), the preview with the simulated force and the report
-(:mod:`casp_twin.outputs.report`). The simulation computes; this module writes."""
+"""The simulation step of a dry run, and ``casp simulate --run DIR``, for every set-up (one
+robot or several): the dynamics check (and, for one robot, the retiming), the physics replay
+of :mod:`casp_twin.sim`, then its files and report section
+(:func:`casp_twin.outputs.simulation.write_files`), the preview with the simulated force and
+the report (:mod:`casp_twin.outputs.report`). The simulation computes; this module writes.
+
+- :func:`simulate_dryrun`: the dry run's step on its in-memory objects (``casp dryrun``);
+- :func:`simulate_run_dir`: ``casp simulate --run`` on a dry-run directory's files;
+- :func:`run_files` (one robot) and :func:`run_setup_files` (a set-up of several): the
+  physics and the files, what both of the above run.
+"""
 
 from __future__ import annotations
 
@@ -75,13 +82,18 @@ def run_setup_files(out_dir, cell, motion, robots: dict, plan, trajs: dict, opti
     Returns:
         the :class:`casp_twin.sim.run.SimResult` (``numbers`` as ``simulation.json``, with ``files``).
     """
-    from .sim.two_robot import simulate_two_robot
+    from .sim.dynamics import check_setup_dynamics
+    from .sim.two_robot import check_inputs, simulate_two_robot
 
     opt = options or SimOptions()
+    check_inputs(plan, trajs, robots)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _clear(out)
-    res = simulate_two_robot(cell, motion, robots, plan, trajs, opt, progress)
+    dyn = check_setup_dynamics(robots, plan.robots, trajs)
+    _say(progress, "[sim 1/3] dynamics check of both robots' timed motions (eq. (1) vs effort limits): "
+         + ("; ".join(dyn[1]) if dyn[1] else "within the limits"))
+    res = simulate_two_robot(cell, motion, robots, plan, trajs, opt, progress, dynamics=dyn)
     _say(progress, "[sim 3/3] simulation.csv, force_displacement.png, simulation.json, report section ...")
     write_files(out, res, motion)
     return res

@@ -180,3 +180,35 @@ def slowdown_factor(tau, tau_static, tau_max) -> float:
         return math.inf  # gravity alone breaks a limit: no speed helps
     need = d / room
     return max(1.0, math.sqrt(float(need.max())))
+
+
+def check_setup_dynamics(robots: dict, names, trajs: dict) -> tuple[dict, list[str]]:
+    """The dynamics check of eq. (1) on every joint phase of each robot of a set-up (no
+    retiming: slowing one robot's segment would break the common clock).
+
+    Args:
+        robots: robot name -> Robot. names: the set-up's robots. trajs: robot name ->
+            :class:`casp_twin.engines.timing.DryRunTrajectory`.
+
+    Returns:
+        (robot name -> phase -> ``peak_ratio`` (6,), ``worst_joint`` (1-based), ``at_s``, ``ok``,
+        the worst of the phases of that name; the failures, one line each).
+    """
+    dyn: dict = {}
+    fail = []
+    for n in names:
+        robot = robots[n]
+        dp = dyn_params(robot)
+        dyn[n] = {}
+        for ph in trajs[n].phases:
+            if ph.phase == "load" or ph.q.shape[0] < 2:
+                continue
+            chk = check_dynamics(robot, dp, ph)
+            prev = dyn[n].get(ph.phase)
+            if prev is None or chk.ratio.max() > max(prev["peak_ratio"]):
+                dyn[n][ph.phase] = {"peak_ratio": chk.ratio.tolist(), "worst_joint": chk.worst_joint + 1,
+                                    "at_s": float(chk.at_s[chk.worst_joint]), "ok": chk.ok}
+            if not chk.ok:
+                j = chk.worst_joint
+                fail.append(f"{n} {ph.phase}: A{j + 1} needs {chk.ratio[j]:.3f} x its effort limit (eq. (1); two-robot runs are not retimed)")
+    return dyn, fail

@@ -68,7 +68,7 @@ from .run import (
 )
 from .setup_numbers import capacity, interp_rows, plan_s, summarise
 
-__all__ = ["simulate_two_robot"]
+__all__ = ["check_inputs", "simulate_two_robot"]
 
 COARSE_WITH = ("load", "wait")  # phases the coarse load step may hold (quasi-static)
 _KIN_CRITERIA = ("distance", "angle", "time")  # criteria that a nominal wrench can judge
@@ -115,7 +115,8 @@ class _Arm:
         return name, spl
 
 
-def _check_inputs(plan, trajs, robots):
+def check_inputs(plan, trajs, robots) -> None:
+    """InputError unless every robot of ``plan`` has its Robot and its trajectory, all on one clock."""
     names = plan.robots
     for n in names:
         if n not in trajs:
@@ -185,7 +186,7 @@ def _frame_robot(motion, names) -> str:
 
 
 def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOptions | None = None,
-                       progress=print) -> SimResult:
+                       progress=print, dynamics=None) -> SimResult:
     """Simulate a two-robot test in PyBullet (module doc); writes nothing (the files:
     :func:`casp_twin.outputs.simulation.write_files`, called by :mod:`casp_twin.simulate`).
 
@@ -195,6 +196,8 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
         plan: the :class:`casp_twin.models.setup.SetupPlan`.
         trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock.
         opt: :class:`casp_twin.sim.run.SimOptions` (``retime`` is not used: see the module doc).
+        dynamics: the dynamics check of the trajectories
+            (:func:`casp_twin.sim.dynamics.check_setup_dynamics`), made here when None.
 
     Returns:
         a :class:`casp_twin.sim.run.SimResult`: ``numbers`` JSON-ready: ``ok``, ``reason``,
@@ -212,10 +215,10 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
 
     from ..engines.twin import GRAVITY_WORLD, PhysicsTwin
     from ..models.urdf import subtree_links
-    from .dynamics import check_dynamics, dyn_params
+    from .dynamics import check_setup_dynamics
 
     opt = opt or SimOptions()
-    _check_inputs(plan, trajs, robots)
+    check_inputs(plan, trajs, robots)
     names = plan.robots
     t_clock = np.asarray(trajs[names[0]].t, float)
     mode = plan.mode
@@ -326,25 +329,8 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOp
     R_load = np.asarray(lps[0].R_load, float)
     R_frame = arms[names.index(frame_robot)].R_cb  # load frame given in this robot's base frame
 
-    # ---- dynamics check (eq. (1)) per robot, joint phases
-    dyn: dict = {}
-    dyn_fail = []
-    for a in arms:
-        dp = dyn_params(a.robot)
-        dyn[a.name] = {}
-        for ph in a.traj.phases:
-            if ph.phase == LOAD_PHASE or ph.q.shape[0] < 2:
-                continue
-            chk = check_dynamics(a.robot, dp, ph)
-            prev = dyn[a.name].get(ph.phase)
-            if prev is None or chk.ratio.max() > max(prev["peak_ratio"]):
-                dyn[a.name][ph.phase] = {"peak_ratio": chk.ratio.tolist(), "worst_joint": chk.worst_joint + 1,
-                                         "at_s": float(chk.at_s[chk.worst_joint]), "ok": chk.ok}
-            if not chk.ok:
-                j = chk.worst_joint
-                dyn_fail.append(f"{a.name} {ph.phase}: A{j + 1} needs {chk.ratio[j]:.3f} x its effort limit (eq. (1); two-robot runs are not retimed)")
-    _say(progress, "[sim 1/3] dynamics check of both robots' timed motions (eq. (1) vs effort limits): "
-         + ("; ".join(dyn_fail) if dyn_fail else "within the limits"))
+    # ---- dynamics check (eq. (1)) per robot, joint phases (the simulation step makes it first)
+    dyn, dyn_fail = dynamics if dynamics is not None else check_setup_dynamics(robots, names, trajs)
 
     # ---- the PyBullet world
     _say(progress, f"[sim 2/3] physics replay of both robots in PyBullet (step {1000 * opt.dt:g} ms, load {1000 * opt.load_dt:g} ms) ...")
