@@ -430,21 +430,9 @@ def _placement_numbers(cand, pr, cell) -> dict:
 
 def _place(cell, motion, opt: DryRunOptions):
     """The mode's placement: (SetupPlan candidates best first, the result's JSON, message)."""
-    mode = motion.two_robot.mode
-    if mode == "shared":
-        from .placement.shared import place_shared, to_placement
+    from .placement.setups import place_setup
 
-        res = place_shared(cell, motion, safety=opt.safety, margin=opt.margin)
-        cands = [c for c in ([res.best] if res.best is not None else []) + list(res.alternatives) if c.feasible]
-        return [to_placement(c, cell, motion, res) for c in cands], res.to_json(cell), res.message
-    from .placement import independent, opposed
-
-    mod, modname = (opposed, "place_opposed") if mode == "opposed" else (independent, "place_independent")
-    res = getattr(mod, modname)(cell, motion, safety=opt.safety, margin=opt.margin)
-    best = getattr(res, "best", None)
-    cands = [c for c in ([best] if best is not None else []) + list(getattr(res, "alternatives", []) or []) if getattr(c, "feasible", True)]
-    js = res.to_json(cell) if hasattr(res, "to_json") else {}
-    return [mod.to_placement(c, cell, motion) for c in cands], js, getattr(res, "message", "")
+    return place_setup(cell, motion, safety=opt.safety, margin=opt.margin)
 
 
 def _check_two_robot(cell, motion, opt: DryRunOptions) -> None:
@@ -485,39 +473,18 @@ def _finish_two(cell, motion, robots, plan, att, opt, res, progress, t_all) -> D
         res.ok = True
     write_two_robot_report(out, res, opt, plan, att)
     if opt.simulate:
-        from .sim.two_robot import simulate_two_robot
+        from .simulate import simulate_dryrun
 
-        t1 = time.perf_counter()
-        _say(progress, "[sim] the two-robot physics twin (PyBullet) ...")
-        sim = None
-        try:
-            sim = simulate_two_robot(cell, motion, robots, plan, trajs, out, opt.sim, progress)
-        finally:  # the preview in any case: with the simulated force when there is one
-            t2 = time.perf_counter()
-            res.files["preview.html"] = _preview(out, cell, motion, robots, plan, trajs, opt, (sim or {}).get("force_timeline"))
-            stages["preview"] = time.perf_counter() - t2
-        nums["simulation"] = sim
-        stages["simulation"] = time.perf_counter() - t1 - stages["preview"]
-        for k, v in (sim.get("files") or {}).items():
-            res.files[k] = Path(v)
-        if sim.get("ok") is False:  # as the one-robot dry run: a failed simulation is a NO-GO
-            res.ok = False
-            res.reason = "; ".join(r for r in (res.reason, f"simulation: {sim.get('reason')}") if r)
-        write_two_robot_report(out, res, opt, plan, att)  # once more, with the simulation's section
+        simulate_dryrun(res, cell, motion, robots, None, opt, opt.sim, progress, plan=plan, attempt=att)
     return res
 
 
 def _exports(out, cell, motion, robots, plan, trajs, sync, opt, att) -> dict:
     from .outputs.export import write_exports
 
-    meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner}
+    meta = {"cell": cell.name, "motion": motion.name, "seed": opt.seed, "planner": opt.planner,
+            "cell_file": str(Path(cell.source).resolve()) if cell.source else None,
+            "motion_file": str(Path(motion.source).resolve()) if motion.source else None}
     files = write_exports(out, cell, motion, robots, plan, trajs, sync, opt, meta=meta,
                           clearance=att["ptp_clearance"] or None, preview=not opt.simulate)
     return {k: Path(v) for k, v in files.items()}
-
-
-def _preview(out, cell, motion, robots, plan, trajs, opt, force_timeline) -> Path:
-    from .outputs.preview import write_preview
-
-    return write_preview(out / "preview.html", cell, robots, plan, trajs, f"casp-twin two-robot dry run: {motion.name}",
-                         float(opt.load_preview_s), force_timeline)

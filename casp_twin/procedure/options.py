@@ -64,7 +64,7 @@ class DryRunOptions:
         export_period: load-phase period of the trajectory files [s] (None: every sample).
         krl_tool_no, krl_base_no, krl_io: the KRL program's tool/base numbers and jaw I/O
             (:class:`casp_twin.outputs.export.KrlIO` order: close out, open out, closed in, open in).
-        krl_sync_io: two-robot programs (:mod:`casp_twin.outputs.two_robot`): the first ``$OUT`` and
+        krl_sync_io: two-robot programs (:mod:`casp_twin.outputs.krl_sync`): the first ``$OUT`` and
             the first ``$IN`` number of the synchronisation signals (one of each per sync point,
             consecutive, in the order of the sync points).
     """

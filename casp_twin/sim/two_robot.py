@@ -49,43 +49,33 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from .arm import block_rot, clip_torque, motor_torque, move_wrench, qdd_command, tcp_wrench
 from .compliance import compliance
-from .criteria import CriteriaMonitor, describe
-from .run import LOAD_PHASE, PhaseRef, SimOptions, _specimen_law, _spline, _stiffness, note_contact
+from .criteria import CriteriaMonitor
+from .run import (
+    LOAD_PHASE,
+    PhaseRef,
+    SimOptions,
+    SimResult,
+    _specimen_law,
+    _spline,
+    _stiffness,
+    note_contact,
+)
+from .setup_numbers import capacity, interp_rows, plan_s, summarise
 
-__all__ = ["simulate_two_robot", "CSV_PER_ROBOT"]
+__all__ = ["check_inputs", "simulate_two_robot"]
 
 COARSE_WITH = ("load", "wait")  # phases the coarse load step may hold (quasi-static)
 _KIN_CRITERIA = ("distance", "angle", "time")  # criteria that a nominal wrench can judge
-CSV_PER_ROBOT = ([f"q{i}_rad" for i in range(1, 7)] + [f"tau{i}_Nm" for i in range(1, 7)]
-                 + ["fx_N", "fy_N", "fz_N", "ta_Nm", "tb_Nm", "tc_Nm"]
-                 + ["dx_m", "dy_m", "dz_m", "drx_rad", "dry_rad", "drz_rad", "travel_m", "margin"])
-
 
 def _say(progress, msg):
     if progress is not None:
         progress(msg)
-
-
-def _B(R) -> np.ndarray:
-    B = np.zeros((6, 6))
-    B[:3, :3] = B[3:, 3:] = R
-    return B
-
-
-def _cross(a, b) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _move(w, p_from, p_to) -> np.ndarray:
-    """The wrench ``w (6,)`` at ``p_from`` as a wrench about ``p_to`` (same axes)."""
-    w = np.asarray(w, float)
-    return np.concatenate([w[:3], w[3:] + _cross(np.asarray(p_from, float) - np.asarray(p_to, float), w[:3])])
 
 
 @dataclass
@@ -125,7 +115,8 @@ class _Arm:
         return name, spl
 
 
-def _check_inputs(plan, trajs, robots):
+def check_inputs(plan, trajs, robots) -> None:
+    """InputError unless every robot of ``plan`` has its Robot and its trajectory, all on one clock."""
     names = plan.robots
     for n in names:
         if n not in trajs:
@@ -194,52 +185,40 @@ def _frame_robot(motion, names) -> str:
     return r if r in names else names[0]
 
 
-def _interp_rows(x, xp, Y):
-    """Rows of ``Y (S, 6)`` at ``x`` on the ascending grid ``xp (S,)`` (held beyond its ends)."""
-    if len(xp) < 2 or x <= xp[0]:
-        return np.array(Y[0], float)
-    if x >= xp[-1]:
-        return np.array(Y[-1], float)
-    i = int(np.searchsorted(xp, x, side="right"))
-    f = (x - xp[i - 1]) / (xp[i] - xp[i - 1])
-    return (1.0 - f) * Y[i - 1] + f * Y[i]
-
-
-def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, opt: SimOptions | None = None,
-                       progress=print) -> dict:
-    """Simulate a two-robot test in PyBullet (module doc) and write its outputs.
+def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, opt: SimOptions | None = None,
+                       progress=print, dynamics=None) -> SimResult:
+    """Simulate a two-robot test in PyBullet (module doc); writes nothing (the files:
+    :func:`casp_twin.outputs.simulation.write_files`, called by :mod:`casp_twin.simulate`).
 
     Args:
         cell: the :class:`casp_twin.models.cell.Cell`. motion: the two-robot testing motion.
         robots: placement name -> :class:`casp_twin.models.robot.Robot` (both robots of ``plan``).
         plan: the :class:`casp_twin.models.setup.SetupPlan`.
         trajs: robot name -> :class:`casp_twin.engines.timing.DryRunTrajectory`, both on one clock.
-        out_dir: where ``simulation.csv``, ``force_displacement.png``, ``simulation.json`` go
-            (and the report section, appended to ``report.md`` there).
         opt: :class:`casp_twin.sim.run.SimOptions` (``retime`` is not used: see the module doc).
+        dynamics: the dynamics check of the trajectories
+            (:func:`casp_twin.sim.dynamics.check_setup_dynamics`), made here when None.
 
     Returns:
-        JSON-ready numbers: ``ok``, ``reason``, ``mode``, ``outcome``, ``load_simulated``,
-        ``peak_force_N`` / ``peak_force_at_s``, ``end`` (time, elongation, travel, force and the
-        criterion that ended the test), ``termination``, ``robots`` (per robot: peak
-        ``|tau| / tau_max`` and where, tracking errors per phase, dynamics check, minimum margin,
-        agreement with ``g + J^T w``), ``capacity_along_N``, ``contacts``, ``files``,
-        ``report_section`` (markdown), ``verdict`` (its opening lines) and ``force_timeline``
-        (``{"t": [s], "n": [N]}`` over the load, for the preview's overlay).
+        a :class:`casp_twin.sim.run.SimResult`: ``numbers`` JSON-ready: ``ok``, ``reason``,
+        ``mode``, ``outcome``, ``load_simulated``, ``peak_force_N`` / ``peak_force_at_s``,
+        ``end`` (time, elongation, travel, force and the criterion that ended the test),
+        ``termination``, ``robots`` (per robot: peak ``|tau| / tau_max`` and where, tracking
+        errors per phase, dynamics check, minimum margin, agreement with ``g + J^T w``),
+        ``capacity_along_N`` and ``contacts``; ``columns``: ``robots`` (the names),
+        ``rec`` (the set-up's recorded signals per row: ``t``, ``phase`` (one label per robot),
+        ``travel``, ``elong``, ``F_law``, ``signal``, ``holds``, ``yoke_gap``, ``capacity``) and
+        ``per_robot`` (per robot: ``q``, ``q_ref``, ``tau``, ``w``, ``defl``, ``travel``,
+        ``phase``, ``margin`` per row).
     """
     from scipy.spatial.transform import Rotation
 
     from ..engines.twin import GRAVITY_WORLD, PhysicsTwin
     from ..models.urdf import subtree_links
-    from .dynamics import check_dynamics, dyn_params
+    from .dynamics import check_setup_dynamics
 
     opt = opt or SimOptions()
-    _check_inputs(plan, trajs, robots)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for f in ("simulation.csv", "force_displacement.png", "simulation.json"):
-        if (out / f).is_file():
-            (out / f).unlink()
+    check_inputs(plan, trajs, robots)
     names = plan.robots
     t_clock = np.asarray(trajs[names[0]].t, float)
     mode = plan.mode
@@ -300,12 +279,12 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     lam = (0.5, 0.5)
     if mode == "shared":
         P0 = [np.asarray(plan.parts[i].T_cell_start, float)[:3, 3] for i in range(2)]
-        W_req = _move(Wp[0][0], P0[0], p_load0) + _move(Wp[1][0], P0[1], p_load0)
+        W_req = move_wrench(Wp[0][0], P0[0], p_load0) + move_wrench(Wp[1][0], P0[1], p_load0)
         F_req = float((W_req - W_yoke)[:3] @ u) if u is not None else None
         f1, f2 = (float(Wp[i][0][:3] @ u) if u is not None else 0.5 for i in range(2))
         a1 = f1 / (f1 + f2) if abs(f1 + f2) > 1e-9 else 0.5
         c = a1 * P0[0] + (1 - a1) * P0[1]
-        wy_c = _move(W_yoke, p_load0, c)
+        wy_c = move_wrench(W_yoke, p_load0, c)
         Y = [a1 * wy_c, (1 - a1) * wy_c]
         d = P0[1] - P0[0]
         l1 = float((P0[1] - p_load0) @ d / (d @ d)) if d @ d > 0 else 0.5
@@ -350,25 +329,8 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     R_load = np.asarray(lps[0].R_load, float)
     R_frame = arms[names.index(frame_robot)].R_cb  # load frame given in this robot's base frame
 
-    # ---- dynamics check (eq. (1)) per robot, joint phases
-    dyn: dict = {}
-    dyn_fail = []
-    for a in arms:
-        dp = dyn_params(a.robot)
-        dyn[a.name] = {}
-        for ph in a.traj.phases:
-            if ph.phase == LOAD_PHASE or ph.q.shape[0] < 2:
-                continue
-            chk = check_dynamics(a.robot, dp, ph)
-            prev = dyn[a.name].get(ph.phase)
-            if prev is None or chk.ratio.max() > max(prev["peak_ratio"]):
-                dyn[a.name][ph.phase] = {"peak_ratio": chk.ratio.tolist(), "worst_joint": chk.worst_joint + 1,
-                                         "at_s": float(chk.at_s[chk.worst_joint]), "ok": chk.ok}
-            if not chk.ok:
-                j = chk.worst_joint
-                dyn_fail.append(f"{a.name} {ph.phase}: A{j + 1} needs {chk.ratio[j]:.3f} x its effort limit (eq. (1); two-robot runs are not retimed)")
-    _say(progress, "[sim 1/3] dynamics check of both robots' timed motions (eq. (1) vs effort limits): "
-         + ("; ".join(dyn_fail) if dyn_fail else "within the limits"))
+    # ---- dynamics check (eq. (1)) per robot, joint phases (the simulation step makes it first)
+    dyn, dyn_fail = dynamics if dynamics is not None else check_setup_dynamics(robots, names, trajs)
 
     # ---- the PyBullet world
     _say(progress, f"[sim 2/3] physics replay of both robots in PyBullet (step {1000 * opt.dt:g} ms, load {1000 * opt.load_dt:g} ms) ...")
@@ -501,12 +463,12 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                     p_load = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
                     travel = float(u @ (p_load - p_load0))
                     yoke_gap = float(u @ ((Tc[0][:3, 3] - arms[0].T_start_cell[:3, 3]) - (Tc[1][:3, 3] - arms[1].T_start_cell[:3, 3])))
-                    s_plan = _plan_s(a1, t, tau_plan)
-                    wpl = [_interp_rows(s_plan, tau_plan, Wp[i]) for i in range(2)]
+                    s_plan = plan_s(a1, t, tau_plan)
+                    wpl = [interp_rows(s_plan, tau_plan, Wp[i]) for i in range(2)]
                     c_ax = 0.0
                     for ai, a in enumerate(arms):
                         if C[ai] is not None:
-                            w_unit_b = _B(a.R_cb.T) @ ((wpl[ai] - Y[ai]) / F_req)
+                            w_unit_b = block_rot(a.R_cb.T) @ ((wpl[ai] - Y[ai]) / F_req)
                             c_ax += lam[ai] * float(u @ (a.R_cb @ (C[ai] @ w_unit_b)[:3]))
                     elong, _ = law.solve_series(travel, max(c_ax, 0.0))
                     F, _ = law.commit(elong, 0.0, t)
@@ -530,7 +492,7 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                 elif attached and not load_simulated:
                     for ai, a in enumerate(arms):
                         if grip_now[ai]:
-                            w_cell[ai] = _interp_rows(_plan_s(a, t, tau_plan), tau_plan, Wp[ai])
+                            w_cell[ai] = interp_rows(plan_s(a, t, tau_plan), tau_plan, Wp[ai])
                     travel = trav_r[mover]
                 if mode == "shared" and yoke_mass > 0 and detached:
                     held = [ai for ai in range(2) if grip_now[ai]]
@@ -538,32 +500,24 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                         hi_ = held[0]
                         Trel = Tc[0] @ arms[0].T_start_inv
                         p_c = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
-                        w_cell[hi_] = _move(W_yoke, p_c, Tc[hi_][:3, 3])
+                        w_cell[hi_] = move_wrench(W_yoke, p_c, Tc[hi_][:3, 3])
                     elif len(held) == 2:
                         w_cell = [Y[0].copy(), Y[1].copy()]
                 taus = {}
                 for ai, a in enumerate(arms):
                     q, qd = st[ai]
-                    QR, QDR, QDDR = REF[ai]
-                    if coarse:
-                        qdd_cmd = (QR[min(k + 1, n)] - q - qd * step) / step**2
-                    else:
-                        qdd_cmd = QDDR[k] + kp * (QR[k] - q) + kd * (QDR[k] - qd)
-                    off = a.cb.torque_offset(q[None])[0] if a.cb is not None else np.zeros(6)
-                    tau_m = tw.inverse_dynamics(a.name, q, qd, qdd_cmd) + off
+                    qdd_cmd = qdd_command(coarse, *REF[ai], k, n, q, qd, step, kp, kd)
+                    wb = None
                     if w_cell[ai].any():
-                        wb = _B(a.R_cb.T) @ w_cell[ai]
+                        wb = block_rot(a.R_cb.T) @ w_cell[ai]
                         tw.apply_tcp_wrench(a.name, -wb[:3], -wb[3:], T=Tb[ai])
                         if J[ai] is None:
                             J[ai] = tw.tcp_jacobian(a.name, q)
-                        tau_m = tau_m + J[ai].T @ wb
-                    r_ = np.abs(tau_m) / a.tau_max
-                    if r_.max() > 1.0:
+                    tau_m, off = motor_torque(tw, a.name, a.cb, q, qd, qdd_cmd, J[ai], wb)
+                    clipped, hit = clip_torque(tau_m, a.tau_max)
+                    if hit:
                         a.per[labs[ai]]["clipped_steps"] += 1
-                        clipped = np.clip(tau_m, -a.tau_max, a.tau_max)
-                        r_ = np.minimum(r_, 1.0)
-                    else:
-                        clipped = tau_m
+                    r_ = np.abs(clipped) / a.tau_max
                     better = r_ > a.peak_ratio
                     if better.any():
                         a.peak_ratio = np.where(better, r_, a.peak_ratio)
@@ -580,10 +534,7 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                 w_sens = [np.zeros(6), np.zeros(6)]
                 if in_load or record:
                     for ai, a in enumerate(arms):
-                        F_p, M_p, c_w = tw.sensor_wrench_world(a.name)
-                        f_w = F_p + a.m_tool * g_world
-                        m_w = M_p + _cross(c_w - p_now[ai][:3, 3], f_w)
-                        w_sens[ai] = np.concatenate([a.R_cb.T @ f_w, a.R_cb.T @ m_w])
+                        w_sens[ai] = tcp_wrench(tw, a.name, a.m_tool, g_world, p_now[ai][:3, 3], a.R_cb)
                 pair_seen = set()
                 for a in arms:
                     for c in tw.contacts(a.name):
@@ -600,11 +551,11 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                         # both sensors moved to the load point, less the yoke's weight (tared with the yoke held)
                         Trel = p_now[0] @ arms[0].T_start_inv
                         p_l = Trel[:3, :3] @ p_load0 + Trel[:3, 3]
-                        W_sig = sum(_move(_B(a.R_cb) @ w_sens[ai], p_now[ai][:3, 3], p_l) for ai, a in enumerate(arms))
+                        W_sig = sum(move_wrench(block_rot(a.R_cb) @ w_sens[ai], p_now[ai][:3, 3], p_l) for ai, a in enumerate(arms))
                         if attached:
                             W_sig = W_sig - W_yoke
                     else:  # opposed: the moving robot's sensor; no law: that robot's own
-                        W_sig = _B(arms[mover].R_cb) @ w_sens[mover]
+                        W_sig = block_rot(arms[mover].R_cb) @ w_sens[mover]
                     signal = float(W_sig[:3] @ u) if u is not None else float(np.linalg.norm(W_sig[:3]))
                 if in_load and not test_over and load_t0 is not None:
                     t_load = t - load_t0
@@ -613,9 +564,9 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
                             W, dist, ang = W_sig, travel, 0.0
                         else:
                             ri = rs[0]
-                            W = _B(arms[ri].R_cb) @ w_sens[ri]
+                            W = block_rot(arms[ri].R_cb) @ w_sens[ri]
                             dist, ang = trav_r[ri], _angle(arms[ri], Tb[ri], Rotation)
-                        w_load = _B(R_load.T @ R_frame.T) @ W
+                        w_load = block_rot(R_load.T @ R_frame.T) @ W
                         hs = mon.update(t_load, w_load, dist, ang)
                         held_sets += [idx[h] for h in hs]
                         if mon.fired is not None and fired is None:
@@ -671,73 +622,19 @@ def simulate_two_robot(cell, motion, robots: dict, plan, trajs: dict, out_dir, o
     for a in arms:
         for v in a.per.values():
             v["rt_factor"] = v["simulated_s"] / v["wall_s"] if v.get("wall_s") else None
-    rec["capacity"] = _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
+    rec["capacity"] = capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan,
                                 pos_end if (mode == "opposed" and load_simulated) else None)
-    res = _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
+    res = summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
                      dyn, dyn_fail, Wp, Y, F_req, tau_plan, mode, yoke_mass)
     if np.isfinite(rec["capacity"]).any():
         kc = int(np.nanargmin(rec["capacity"]))
         res["capacity_along_N"] = {"min": float(rec["capacity"][kc]), "at_s": float(rec["t"][kc]),
                                    "note": "the largest specimen force both robots can exert along the axis with the planned split "
                                            "(shared) or equal and opposite (opposed), at each recorded load step"}
-    res["force_timeline"] = _force_timeline(rec, load_simulated)
-    _say(progress, "[sim 3/3] simulation.csv, force_displacement.png, simulation.json, report section ...")
-    files = _write_outputs(out, motion, names, rec, rec_r, res)
-    res["files"] = {k: str(v) for k, v in files.items()}
-    return res
-
-
-def _capacity(arms, rec, rec_r, load_simulated, mode, u, Wp, Y, F_req, tau_plan, pos_end) -> np.ndarray:
-    """Per recorded step: the largest specimen force [N] along the axis the two robots can exert
-    (NaN outside the load): shared, each robot its planned share per newton plus its share of
-    the yoke's weight; opposed, ``+F u`` and ``-F u``; the smaller of the two robots' limits."""
-    from ..kernels.statics import wrench_margin
-
-    t = np.asarray(rec["t"], float)
-    cap = np.full(t.size, np.nan)
-    if not load_simulated or t.size == 0 or u is None:
-        return cap
-    m = np.array([any(x == LOAD_PHASE for x in r) for r in rec["phase"]], dtype=bool)
-    if not m.any():
-        return cap
-    caps = []
-    for ai, a in enumerate(arms):
-        q = np.asarray(rec_r[ai]["q"], float).reshape(-1, 6)[m]
-        J = a.robot.jacobian(q, check=False)
-        g = a.robot.gravity_torque(q, counterbalance=True, check=False)
-        Bt = _B(a.R_cb.T)
-        if mode == "shared":
-            wu = np.array([Bt @ ((_interp_rows(_plan_s(arms[0], tk, tau_plan), tau_plan, Wp[ai]) - Y[ai]) / F_req) for tk in t[m]])
-            g = g + np.einsum("nij,i->nj", J, Bt @ Y[ai])
-        else:
-            wu = np.tile(np.r_[a.R_cb.T @ (u if ai == pos_end else -u), 0.0, 0.0, 0.0], (q.shape[0], 1))
-        c_i, _ = wrench_margin(J, g, a.robot.tau_min, a.robot.tau_max, wu)
-        caps.append(c_i)
-    cap[m] = np.minimum(caps[0], caps[1])
-    return cap
-
-
-def _force_timeline(rec, load_simulated: bool, n_max: int = 800) -> dict:
-    """The simulated force along the specimen axis as the preview's overlay reads it (as
-    :func:`casp_twin.sim.force_timeline` for one robot): ``t`` [s, the trajectories' clock] and
-    ``n`` [N] over the load, at most ``n_max`` points; empty when the load was not simulated."""
-    t = np.asarray(rec["t"], float)
-    if not load_simulated or t.size == 0:
-        return {"t": [], "n": []}
-    m = np.flatnonzero([any(x == LOAD_PHASE for x in r) for r in rec["phase"]])
-    if m.size == 0:
-        return {"t": [], "n": []}
-    k = m[np.unique(np.round(np.linspace(0, m.size - 1, min(n_max, m.size))).astype(int))]
-    f = np.asarray(rec["signal"], float)
-    return {"t": np.round(t[k], 4).tolist(), "n": np.round(np.abs(f[k]), 1).tolist()}
-
-
-def _plan_s(a: _Arm, t: float, tau_plan) -> float:
-    """The load's motion time of robot ``a`` at clock time ``t`` (its load phase's ``s``; else
-    the time since its load started)."""
-    if a.load_s is not None:
-        return float(np.interp(t, a.load_s[0], a.load_s[1]))
-    return max(0.0, t - (a.load_t0 or 0.0))
+    for ai, n in enumerate(names):
+        rec_r[ai]["margin"] = res["robots"][n].pop("margin")
+    return SimResult(res["ok"], res["reason"], columns={"robots": names, "rec": rec, "per_robot": rec_r}, numbers=res,
+                     termination=fired[1] if fired is not None else None, contacts=res["contacts"])
 
 
 def _angle(a: _Arm, Tb, Rotation) -> float:
@@ -745,261 +642,3 @@ def _angle(a: _Arm, Tb, Rotation) -> float:
     if c is None or a.R_start_base is None:
         return 0.0
     return float(Rotation.from_matrix(Tb[:3, :3] @ a.R_start_base.T).as_rotvec() @ np.asarray(c.axis))
-
-
-def _summarise(nums, arms, rec, rec_r, contacts, fired, all_sets, skipped, law, law_note, load_simulated, u, load_t0,
-               dyn, dyn_fail, Wp, Y, F_req, tau_plan, mode, yoke_mass) -> dict:
-    t = np.asarray(rec["t"], float)
-    labs = np.asarray(rec["phase"], dtype=object).reshape(-1, 2) if t.size else np.zeros((0, 2), dtype=object)
-    load_rows = np.array([any(x == LOAD_PHASE for x in r) for r in labs], dtype=bool) if t.size else np.zeros(0, bool)
-    signal = np.asarray(rec["signal"], float)
-    problems = list(dyn_fail)
-    nums["load_simulated"] = bool(load_simulated)
-    nums["load_note"] = law_note
-    nums["specimen_law"] = law is not None
-    nums["load_axis_cell"] = None if u is None else [float(v) for v in u]
-    nums["load_start_s"] = load_t0
-    nums["yoke_mass_kg"] = yoke_mass
-    nums["required_force_N"] = F_req
-    if skipped:
-        nums["criteria_not_evaluated"] = [{"set": i + 1, "criteria": describe(all_sets[i])} for i in skipped]
-    # termination
-    term = None
-    if fired is not None:
-        _, tm, gi = fired
-        kk = int(np.argmin(np.abs(t - (tm.t + load_t0)))) if t.size else 0
-        term = {"set": gi + 1, "criteria": describe(all_sets[gi]), "t_s": tm.t, "t_clock_s": tm.t + load_t0,
-                "travel_m": float(rec["travel"][kk]), "elongation_m": float(rec["elong"][kk]),
-                "force_along_N": float(signal[kk]), "specimen_force_N": float(rec["F_law"][kk])}
-    nums["termination"] = term
-    if load_rows.any():
-        sig = signal[load_rows]
-        k = int(np.argmax(np.abs(sig)))
-        nums["peak_force_N"] = float(abs(sig[k])) if load_simulated else None
-        nums["peak_force_at_s"] = float(t[load_rows][k]) if load_simulated else None
-        Fl = np.asarray(rec["F_law"], float)[load_rows]
-        nums["peak_specimen_force_N"] = float(np.abs(Fl).max()) if load_simulated else None
-        kl = np.flatnonzero(load_rows)[-1]
-        nums["end"] = {"t_s": float(t[kl] - load_t0), "t_clock_s": float(t[kl]), "elongation_m": float(rec["elong"][kl]),
-                       "travel_m": float(rec["travel"][kl]), "force_along_N": float(signal[kl]),
-                       "ended_by": (f"termination set {term['set']}: {term['criteria']}" if term else "the end of the load path (no termination set held)")}
-        gap = np.abs(np.asarray(rec["yoke_gap"], float)[load_rows])
-        if mode == "shared":
-            nums["yoke_grip_disagreement_m"] = float(gap.max())
-    else:
-        nums["peak_force_N"] = None
-        nums["end"] = None
-    broken = bool(law is not None and law.state.broken)
-    nums["specimen_broken"] = broken
-    if not load_simulated:
-        outcome = law_note
-    elif term is not None:
-        outcome = ("the specimen broke; " if broken else "") + f"termination set {term['set']} ({term['criteria']}) ended the test"
-    elif load_rows.any():
-        outcome = "no termination set held: the whole load path ran" + ("; the specimen broke" if broken else "")
-    else:
-        outcome = "no load phase simulated"
-    nums["outcome"] = outcome
-    # per robot
-    for ai, a in enumerate(arms):
-        rr = rec_r[ai]
-        q = np.asarray(rr["q"], float).reshape(-1, 6)
-        qr = np.asarray(rr["q_ref"], float).reshape(-1, 6)
-        tau = np.asarray(rr["tau"], float).reshape(-1, 6)
-        w = np.asarray(rr["w"], float).reshape(-1, 6)
-        ph = np.asarray(rr["phase"], dtype=object)
-        rn: dict = {"phases": a.per, "dynamics": dyn.get(a.name, {})}
-        j = int(np.argmax(a.peak_ratio))
-        rn["peak_tau_ratio"] = float(a.peak_ratio[j])
-        rn["peak_tau_joint"] = j + 1
-        rn["peak_tau_at_s"] = float(a.peak_at[j])
-        rn["peak_tau_ratio_per_joint"] = a.peak_ratio.tolist()
-        rn["max_joint_error_rad"] = max((v["max_joint_error_rad"] for v in a.per.values()), default=0.0)
-        if q.shape[0]:
-            T = a.robot.fk(q, check=False)
-            Tr = a.robot.fk(qr, check=False)
-            e = np.linalg.norm(T[:, :3, 3] - Tr[:, :3, 3], axis=1)
-            for name in a.per:
-                m = ph == name
-                if m.any():
-                    a.per[name]["max_tcp_error_m"] = float(e[m].max())
-            rn["max_tcp_error_m"] = float(e.max())
-        m = ph == LOAD_PHASE
-        rn["margin"] = np.full(q.shape[0], np.nan)
-        if m.any():
-            marg, lim, _ = a.robot.wrench_margin(q[m], w[m], check=False)
-            km = int(np.argmin(marg))
-            rn["min_margin"] = float(marg[km])
-            rn["min_margin_at_s"] = float(t[m][km])
-            rn["min_margin_joint"] = int(lim[km]) + 1 if lim[km] >= 0 else None
-            rn["margin"][m] = np.where(np.isfinite(marg), marg, np.nan)
-            g = a.robot.gravity_torque(q[m], counterbalance=True, check=False)
-            Jm = a.robot.jacobian(q[m], check=False)
-            ts = g + np.einsum("nij,ni->nj", Jm, w[m])
-            d = np.abs(tau[m] - ts)
-            rn["static_agreement"] = {"max_abs_Nm": float(d.max()), "max_of_limit": float((d / a.tau_max).max()),
-                                      "max_relative": float((d / np.maximum(np.abs(ts), 0.05 * a.tau_max)).max())}
-            fa = w[m][:, :3] @ (a.R_cb.T @ u) if u is not None else np.linalg.norm(w[m][:, :3], axis=1)
-            rn["peak_force_along_N"] = float(np.abs(fa).max())
-            if load_simulated and rn["min_margin"] < 1.0:
-                problems.append(f"{a.name}: the simulated test exceeds its joint torque limits (margin {rn['min_margin']:.3f} at t = {rn['min_margin_at_s']:.1f} s)")
-            if not load_simulated and rn["min_margin"] < 1.0:
-                problems.append(f"{a.name}: its planned nominal wrench exceeds its joint torque limits (margin {rn['min_margin']:.3f} at t = {rn['min_margin_at_s']:.1f} s)")
-        clipped = {k: v["clipped_steps"] for k, v in a.per.items() if v["clipped_steps"]}
-        if clipped:
-            problems.append(f"{a.name}: the controller hit an effort limit in " + ", ".join(f"{k} ({v} steps)" for k, v in clipped.items()))
-        nums["robots"][a.name] = rn
-    cl = sorted(contacts.values(), key=lambda c: c["t_first_s"])
-    for ct in cl:
-        problems.append(f"contact {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} at t = {ct['t_first_s']:.3f} s "
-                        f"({', '.join(f'{k} {v}' for k, v in ct['phases'].items())})")
-    nums["contacts"] = cl
-    nums["ok"] = not problems
-    nums["reason"] = "; ".join(problems[:3]) + (f" (+{len(problems) - 3} more)" if len(problems) > 3 else "")
-    nums["problems"] = problems
-    return nums
-
-
-def _write_outputs(out: Path, motion, names, rec, rec_r, res) -> dict:
-    from ..outputs.files import atomic_open, atomic_write_text, dumps_strict
-    from ..outputs.simulation import append_report
-
-    files = {}
-    p = out / "simulation.csv"
-    cols = ["t_s"] + [f"{n}_phase" for n in names]
-    for n in names:
-        cols += [f"{n}_{c}" for c in CSV_PER_ROBOT]
-    cols += ["travel_m", "elongation_m", "specimen_force_N", "force_along_N", "capacity_along_N", "criteria_holding"]
-    margins = [res["robots"][n].pop("margin") for n in names]
-    with atomic_open(p, "w") as fh:
-        fh.write(",".join(cols) + "\n")
-        for k in range(len(rec["t"])):
-            parts = [f"{rec['t'][k]:.4f}"] + [str(x) for x in rec["phase"][k]]
-            for ai in range(len(names)):
-                rr = rec_r[ai]
-                num = np.concatenate([rr["q"][k], rr["tau"][k], rr["w"][k], rr["defl"][k], [rr["travel"][k]]])
-                parts += [f"{v:.9g}" for v in num]
-                m = margins[ai][k]
-                parts.append("" if not math.isfinite(m) else f"{m:.6f}")
-            ck = rec["capacity"][k]
-            parts += [f"{rec['travel'][k]:.9g}", f"{rec['elong'][k]:.9g}", f"{rec['F_law'][k]:.9g}", f"{rec['signal'][k]:.9g}",
-                      "" if not math.isfinite(ck) else f"{ck:.6g}", rec["holds"][k]]
-            fh.write(",".join(parts) + "\n")
-    files["simulation.csv"] = p
-    files["force_displacement.png"] = _plot(out / "force_displacement.png", motion, names, rec, rec_r, res)
-    section = report_section(res, names)
-    res["report_section"] = section
-    res["verdict"] = section.split("\n")[2:3] + [ln for ln in section.split("\n")[4:6] if ln]
-    files["simulation.json"] = out / "simulation.json"
-    atomic_write_text(files["simulation.json"], dumps_strict(res, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
-    append_report(out / "report.md", section)
-    files["report.md"] = out / "report.md"
-    return files
-
-
-def _plot(path: Path, motion, names, rec, rec_r, res) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..outputs.files import atomic_path
-
-    t = np.asarray(rec["t"], float)
-    labs = np.asarray(rec["phase"], dtype=object).reshape(-1, len(names)) if t.size else np.zeros((0, 2), dtype=object)
-    load = np.array([any(x == LOAD_PHASE for x in r) for r in labs], dtype=bool) if t.size else np.zeros(0, bool)
-    fig, ax = plt.subplots(1, 1, figsize=(8, 6), dpi=110)
-    u = res.get("load_axis_cell")
-    if load.any() and res["load_simulated"]:
-        e = 1000 * np.asarray(rec["elong"], float)[load]
-        tr = 1000 * np.asarray(rec["travel"], float)[load]
-        f = np.asarray(rec["signal"], float)[load] / 1e3
-        ax.plot(e, f, color="C0", lw=2, label="specimen: force (both sensors, along the axis) vs elongation")
-        ax.plot(tr, f, color="C0", lw=1, ls="--", label="force vs rigid-robot travel")
-        for ai, n in enumerate(names):
-            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
-            fa = np.abs(w[:, :3] @ np.asarray(u)) / 1e3 if u is not None else np.linalg.norm(w[:, :3], axis=1) / 1e3
-            ax.plot(tr, fa, lw=1, color=f"C{ai + 1}", label=f"{n}: its sensor along the axis vs travel")
-        cap = np.asarray(rec["capacity"], float)[load] / 1e3
-        if np.isfinite(cap).any():
-            ax.plot(tr, cap, color="C3", lw=1.5, label="two-robot capacity along the path (vs travel; "
-                    + ("planned split" if res["mode"] == "shared" else "equal and opposite") + ")")
-        term = res.get("termination")
-        if term:
-            ax.plot([1000 * term["elongation_m"]], [term["force_along_N"] / 1e3], "k*", ms=14,
-                    label=f"termination: set {term['set']} ({term['criteria']}) at {term['t_s']:.1f} s")
-        ax.set_xlabel("specimen elongation (solid) / travel (dashed, thin) [mm]")
-        ax.set_ylabel("force along the specimen axis [kN]")
-        ax.set_xlim(left=0)
-        ax.set_ylim(bottom=0)
-    elif load.any():
-        for ai, n in enumerate(names):
-            w = np.asarray(rec_r[ai]["w"], float).reshape(-1, 6)[load]
-            tr = 1000 * np.asarray(rec_r[ai]["travel"], float)[load]
-            ax.plot(tr, np.linalg.norm(w[:, :3], axis=1) / 1e3, lw=1.5, color=f"C{ai + 1}", label=f"{n}: |force| of its sensor vs its travel")
-        ax.set_xlabel("travel along the robot's own load path [mm]")
-        ax.set_ylabel("sensor force magnitude [kN] (planned nominal wrench)")
-        ax.text(0.5, 0.5, "load not simulated (no specimen law)", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
-    else:
-        ax.text(0.5, 0.5, "no load phase simulated", transform=ax.transAxes, ha="center", va="center", alpha=0.4, fontsize=14)
-    ax.grid(True, alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, fontsize=8)
-    ax.set_title(f"simulated two-robot test ({res['mode']}): {motion.name}")
-    fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
-        plt.close(fig)
-    return path
-
-
-def report_section(n: dict, names) -> str:
-    """The report section (markdown) of a two-robot simulation."""
-    from ..outputs.simulation import SECTION
-
-    L = [SECTION + ": two robots", ""]
-    L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + n['reason']}**")
-    L.append("")
-    e = n.get("end")
-    if n["load_simulated"] and e:
-        pk = n.get("peak_force_N")
-        what = "both sensors, moved to the load point" if n["mode"] == "shared" else "the moving robot's sensor"
-        L.append(f"Outcome: {n['outcome']}. Peak force {pk / 1e3:.3f} kN ({what}, along the specimen axis) at t = {n['peak_force_at_s']:.2f} s (simulation clock); "
-                 f"the test ended at t = {e['t_s']:.2f} s of the load (clock {e['t_clock_s']:.2f} s) at {1000 * e['elongation_m']:.3f} mm elongation, "
-                 f"{1000 * e['travel_m']:.3f} mm travel: {e['ended_by']}.")
-    else:
-        L.append(f"Outcome: {n['outcome']}.")
-    if n["load_simulated"] and n.get("load_note"):
-        L.append(f"Note: {n['load_note']}.")
-    L.append("")
-    L += ["| robot | peak abs(tau)/tau_max | min margin (load) | max joint error [rad] | max TCP error [mm] | vs g + J^T w |", "|---|---|---|---:|---:|---|"]
-    for nm in names:
-        r = n["robots"][nm]
-        mm = f"{r['min_margin']:.3f} (A{r['min_margin_joint']}) at t = {r['min_margin_at_s']:.1f} s" if r.get("min_margin") is not None else "n/a"
-        sa = r.get("static_agreement")
-        sa_t = f"max {sa['max_abs_Nm']:.2f} N*m ({100 * sa['max_relative']:.3f} % rel.)" if sa else "n/a"
-        L.append(f"| {nm} | {r['peak_tau_ratio']:.3f} (A{r['peak_tau_joint']}) at t = {r['peak_tau_at_s']:.2f} s | {mm} | "
-                 f"{r['max_joint_error_rad']:.2e} | {1000 * r.get('max_tcp_error_m', 0.0):.4f} | {sa_t} |")
-    L.append("")
-    L.append(f"Contacts other than each jaw and the body it grips (PyBullet, every step, both robots): {len(n['contacts'])}.")
-    for ct in n["contacts"][:20]:
-        L.append(f"- {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} from t = {ct['t_first_s']:.3f} s to {ct['t_last_s']:.3f} s "
-                 f"({ct['steps']} steps), deepest {1000 * ct['min_distance_m']:.1f} mm")
-    if n.get("criteria_not_evaluated"):
-        L.append("Termination sets not evaluated (a nominal wrench cannot judge force, torque or fracture): "
-                 + "; ".join(f"set {c['set']} ({c['criteria']})" for c in n["criteria_not_evaluated"]) + ".")
-    if n.get("capacity_along_N"):
-        c = n["capacity_along_N"]
-        L.append(f"Two-robot capacity along the path (the largest specimen force both robots can exert, as shared in the plan): "
-                 f"min {c['min'] / 1e3:.3f} kN at t = {c['at_s']:.1f} s (simulation clock).")
-    if n.get("yoke_grip_disagreement_m") is not None:
-        L.append(f"Rigid-yoke check: the two grips' displacements along the axis differ by at most {1000 * n['yoke_grip_disagreement_m']:.4f} mm.")
-    for m in n["problems"]:
-        if m.startswith("contact"):
-            continue
-        L.append(f"- {m}")
-    L += ["", f"Wall time {n['wall_s']:.2f} s for {n['simulated_s']:.1f} s simulated. Files: `simulation.csv` (per robot `robot_i_...` columns), "
-          "`force_displacement.png`, `simulation.json` (docs/simulation.md).", ""]
-    return "\n".join(L)
