@@ -391,31 +391,30 @@ def _report_heatmap(sl, robot, args, head: str, cell, name, where: str) -> int:
 
 
 def cmd_place(args) -> int:
-    """Where to clamp the specimen of a testing motion: exit 0 feasible, 1 infeasible."""
+    """Where to clamp the specimen of a testing motion, for one robot or a two-robot set-up of
+    any mode (:func:`casp_twin.placement.place`): exit 0 feasible, 1 infeasible."""
     from .models.cell import load_cell
     from .models.motion import load_motion
     from .models.poses import parse_numbers
-    from .placement.search import format_report, place
+    from .placement import place
 
     cell = load_cell(args.cell)
     motion = load_motion(args.motion)
-    if motion.two_robot is not None:
-        return _place_two_robot(args, cell, motion)
     prefer = parse_numbers(args.prefer, 2, "--prefer", " (X,Y [m], cell frame)") if args.prefer else None
     step, safety, margin = _place_options(args)
-    cov = _map_coverage_of(args.map) if args.map else None
+    cov = _map_coverage_of(args.map) if args.map and motion.two_robot is None else None
     res = place(
         cell, motion, robots=args.robot or None, force_map=args.map, top_k=args.top, step=step, safety=safety,
-        snap=args.snap, rank="nearest" if prefer else "margin", prefer_xy=prefer, fallbacks=not args.no_fallbacks,
+        snap=True if args.snap else None, prefer_xy=prefer, fallbacks=not args.no_fallbacks,
         collision=not args.no_collision, margin=margin,
     )
     if args.json:
-        out = res.to_json()
+        out = res.to_json(cell)
         if cov is not None:
             out["map"] = _coverage_json(args.map, cov)
         print(dumps_strict(out, indent=1))
     else:
-        print(format_report(res, cell))
+        print(res.format(cell))
     return 0 if res.feasible else 1
 
 
@@ -432,37 +431,6 @@ def _place_options(args) -> tuple[float, float, float]:
     _in_range("--safety", safety, 1e-3, 100.0, "")
     _in_range("--margin", margin, 0.0, 1.0, " m")
     return step, safety, margin
-
-
-def _place_two_robot(args, cell, motion) -> int:
-    """`casp place` of a two-robot motion (casp_twin.placement.shared): exit 0 feasible, 1 not."""
-    from .placement.shared import format_shared, place_shared
-
-    for flag, v in (("--map", args.map), ("--prefer", args.prefer), ("--robot", args.robot)):
-        if v:
-            raise InputError(f"{flag} is not built for two-robot motions yet ({args.motion} has a two_robot block; both robots are used)")
-    step, safety, margin = _place_options(args)
-    if motion.two_robot.mode == "opposed":  # the specimen between the grippers (casp_twin.placement.opposed)
-        from .placement.opposed import format_opposed, place_opposed
-
-        res = place_opposed(cell, motion, top_k=args.top, step=step, safety=safety, collision=not args.no_collision, margin=margin,
-                            fallbacks=not args.no_fallbacks)
-        print(dumps_strict(res.to_json(cell), indent=1) if args.json else format_opposed(res, cell))
-        return 0 if res.feasible else 1
-    if motion.two_robot.mode == "independent":  # each robot its own load paths (casp_twin.placement.independent)
-        from .placement.independent import format_independent, place_independent
-
-        res = place_independent(cell, motion, step=step, safety=safety, margin=margin, top_k=args.top,
-                                collision=not args.no_collision, fallbacks=not args.no_fallbacks)
-        print(dumps_strict(res.to_json(cell), indent=1) if args.json else format_independent(res, cell))
-        return 0 if res.feasible else 1
-    res = place_shared(cell, motion, top_k=args.top, step=step, safety=safety, collision=not args.no_collision, margin=margin,
-                       compare_single=True, fallbacks=not args.no_fallbacks)
-    if args.json:
-        print(json.dumps(res.to_json(cell), indent=1, allow_nan=False))
-    else:
-        print(format_shared(res, cell))
-    return 0 if res.feasible else 1
 
 
 def _is_map_file(src: str) -> bool:
@@ -674,13 +642,9 @@ def cmd_dryrun(args) -> int:
     from .models.poses import parse_numbers
     from .outputs.files import check_output_dir
 
-    two = load_motion(args.motion).two_robot is not None  # checked before anything is written
-    if two:
-        for flag, given in (("--robot", args.robot is not None), ("--placement", args.placement is not None),
-                            ("--prefer", args.prefer is not None), ("--no-snap", args.no_snap)):
-            if given:
-                raise InputError(f"{flag} does not apply to a two-robot motion ({args.motion} has a two_robot block: both robots "
-                                 "are used, the placement is searched on the slot grid)")
+    if args.placement is not None and load_motion(args.motion).two_robot is not None:  # checked before anything is written
+        raise InputError(f"--placement: {args.motion} has a two_robot block; a two-robot set-up is placed by the dry run itself "
+                         "(use --prefer X,Y to ask for a fixture position, --robot NAME for the robot in robot_1's role)")
     if not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise InputError(f"--time-limit must be a number > 0 s, got {args.time_limit}")
     _in_range("--time-limit", args.time_limit, 0.0, MAX_TIME_LIMIT_S, " s")
@@ -889,7 +853,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "two_robot block (e.g. tensile_60kN_shared.yaml, beam_two_point.yaml) is placed on both robots, docs/two-robot.md")
     s.add_argument("--map", default=None, help="prebuilt force-torque map (.sqlite) for the candidates (default: on demand)")
     s.add_argument("--top", type=int, default=5, help="how many distinct placements to return (default 5)")
-    s.add_argument("--robot", action="append", default=None, help="only this robot of the cell (repeatable; default: all)")
+    s.add_argument("--robot", action="append", default=None, help="only this robot of the cell (repeatable; default: all); a two-robot motion: the robots in the roles robot_1, robot_2, in order (one name: robot_1, the other robot robot_2)")
     s.add_argument("--step", default=None, help="path check step [m] (default 0.001)")
     s.add_argument("--safety", default=None, help="required margin of the full wrench at every step (default 1.0)")
     s.add_argument("--snap", action="store_true", help="only start points above the field's slot crossings")
@@ -950,7 +914,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--motion", required=True, help="testing motion YAML (e.g. scenes/motions/tensile_25kN.yaml)")
     s.add_argument("--out", required=True, help="directory to write placement.json, trajectory.csv/.json, KRL, preview.html, heatmap.png, report.md, simulation.csv, force_displacement.png")
     s.add_argument("--seed", type=int, default=0, help="planner seed 0..4294967294 (default 0): the same seed repeats the run exactly")
-    s.add_argument("--robot", default=None, help="place on this robot only (default: any robot of the cell)")
+    s.add_argument("--robot", default=None, help="place on this robot only (default: any robot of the cell); a two-robot motion: the robot in robot_1's role")
     s.add_argument("--prefer", default=None, help="rank placements by distance to X,Y [m] on the field (cell frame), feasible first")
     s.add_argument("--safety", default=None, help="required capacity margin at every load-path step (default 1.0, as casp place)")
     s.add_argument("--no-snap", action="store_true", help="let the fixture point leave the field's slot crossings (default: on the slot grid)")

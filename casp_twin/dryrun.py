@@ -223,7 +223,7 @@ def _run_dryrun(cell, motion, out: Path, opt: DryRunOptions, progress, t_all: fl
         write_trajectory_csv,
         write_trajectory_json,
     )
-    from .placement.search import place
+    from .placement import place
 
     res = DryRunResult(False, "", out)
     nums = res.numbers
@@ -450,22 +450,15 @@ def _placement_numbers(cand, pr, cell) -> dict:
 
 
 def _place(cell, motion, opt: DryRunOptions):
-    """The mode's placement: (SetupPlan candidates best first, the result's JSON, message)."""
-    mode = motion.two_robot.mode
-    if mode == "shared":
-        from .placement.shared import place_shared, to_placement
+    """The set-up's placement (:func:`casp_twin.placement.place`, every mode): (SetupPlan
+    candidates best first, the result's JSON, message). ``--robot`` names the robot taking
+    robot_1's role, ``--prefer`` ranks by the fixture's (or the specimen's) distance to the
+    point, ``--no-snap`` lets the fixture stand off the slot crossings."""
+    from .placement import place
 
-        res = place_shared(cell, motion, safety=opt.safety, margin=opt.margin)
-        cands = [c for c in ([res.best] if res.best is not None else []) + list(res.alternatives) if c.feasible]
-        return [to_placement(c, cell, motion, res) for c in cands], res.to_json(cell), res.message
-    from .placement import independent, opposed
-
-    mod, modname = (opposed, "place_opposed") if mode == "opposed" else (independent, "place_independent")
-    res = getattr(mod, modname)(cell, motion, safety=opt.safety, margin=opt.margin)
-    best = getattr(res, "best", None)
-    cands = [c for c in ([best] if best is not None else []) + list(getattr(res, "alternatives", []) or []) if getattr(c, "feasible", True)]
-    js = res.to_json(cell) if hasattr(res, "to_json") else {}
-    return [mod.to_placement(c, cell, motion) for c in cands], js, getattr(res, "message", "")
+    res = place(cell, motion, robots=[opt.robot] if opt.robot else None, safety=opt.safety, margin=opt.margin,
+                prefer_xy=opt.prefer, snap=None if opt.snap else False)
+    return res.setup_plans(cell, motion), res.to_json(cell), res.message
 
 
 def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = None, progress=print) -> DryRunResult:
@@ -481,13 +474,10 @@ def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = 
 
     opt = options or DryRunOptions()
     check_options(opt)
-    if opt.robot is not None:
-        raise InputError("--robot does not apply to a two-robot motion (both robots are used)")
     if opt.placement_file is not None:
-        raise InputError("--placement is not built for two-robot motions (the dry run searches the placement)")
-    if opt.prefer is not None or not opt.snap:
-        raise InputError(f"{'--prefer' if opt.prefer is not None else '--no-snap'} does not apply to a two-robot motion "
-                         "(the placement is searched on the slot grid)")
+        raise InputError("--placement: a two-robot set-up is placed by the dry run itself (its placement.json holds both "
+                         "robots' starts, which only a search over the set-up re-verifies); use --prefer X,Y to ask for a fixture "
+                         "position")
     if len(opt.program) + len("_robot_1") > 24:
         raise InputError(f"--program {opt.program!r}: a two-robot run writes {opt.program}_robot_1 and _robot_2, "
                          f"{len(opt.program) + 8} characters; KRL allows 24 (use at most 16)")

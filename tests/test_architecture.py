@@ -169,7 +169,7 @@ def test_the_circle_check_finds_a_circle():
 #: modules of the two parallel stacks that issue 16's unification is merging (one placement
 #: search, one exporter, one simulation): known debt, strict, so a module that gets short or
 #: states its reason must leave this list
-UNIFYING = {"casp_twin.placement.search", "casp_twin.placement.shared", "casp_twin.sim.two_robot",
+UNIFYING = {"casp_twin.sim.two_robot",
             "casp_twin.outputs.export", "casp_twin.outputs.two_robot"}
 
 

@@ -216,14 +216,14 @@ def test_to_placement_bodies(run):
     del cell
 
 
-def test_cli_refuses_one_robot_options(capsys, tmp_path):
+def test_cli_refuses_placement_file_and_long_program(capsys, tmp_path):
+    """--robot, --prefer and --no-snap work for two-robot motions (tests/test_setup_search.py);
+    --placement is refused with its reason, before anything is written."""
     from casp_twin.cli import main
 
-    for extra, flag in ((["--robot", "robot_1"], "--robot"), (["--prefer", "3,1"], "--prefer"), (["--no-snap"], "--no-snap"),
-                        (["--placement", str(tmp_path / "p.json")], "--placement")):
-        rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", str(tmp_path / "o"), *extra])
-        err = capsys.readouterr().err
-        assert rc == 2 and f"{flag} does not apply to a two-robot motion" in err and err.count("\n") == 1
+    rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", str(tmp_path / "o"), "--placement", str(tmp_path / "p.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--placement: " in err and "placed by the dry run itself" in err and err.count("\n") == 1
     rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", str(tmp_path / "o"), "--program", "a" * 17])
     err = capsys.readouterr().err
     assert rc == 2 and "KRL allows 24 (use at most 16)" in err and err.count("\n") == 1

@@ -294,11 +294,13 @@ def test_cli_place_json_and_dryrun_refusal(capsys):
     rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--step", "0.02", "--top", "1"])
     text = capsys.readouterr().out
     assert rc == 0 and "robot_1: branch" in text and "robot_2: branch" in text and "kN*m" in text and "q_start = [" in text
-    rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", "/nonexistent/never", "--robot", "robot_1"])
+    rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", "/nonexistent/never", "--placement", "p.json"])
     err = capsys.readouterr().err
-    assert rc == 2 and "--robot does not apply to a two-robot motion" in err and err.count("\n") == 1
-    rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--robot", "robot_1"])
-    assert rc == 2 and "--robot is not built for two-robot motions" in capsys.readouterr().err
+    assert rc == 2 and "--placement: " in err and "placed by the dry run itself" in err and err.count("\n") == 1
+    assert not Path("/nonexistent/never").exists()  # refused before anything is written
+    rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--map", "m.sqlite"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "a force map screens one robot's start poses" in err and err.count("\n") == 1
 
 
 

@@ -4,7 +4,7 @@ One component (a beam, a frame member, ...) is clamped in a fixture on the field
 grips it at its own load point through a grip pin bolted to it and runs its own load paths
 (superimposed per robot as in one-robot tests), both at the same time. The fixture carries the
 component and both reactions, so each robot's required wrench is its own: its load paths'
-nominal wrenches raised to their termination values (:func:`casp_twin.placement.search.required_wrench`),
+nominal wrenches raised to their termination values (:func:`casp_twin.placement.common.required_wrench`),
 and its margin is the one-robot margin :meth:`casp_twin.models.robot.Robot.wrench_margin` of it.
 
 Algorithm:
@@ -17,7 +17,7 @@ Algorithm:
    enough for every load path (``step`` / ``angle_step`` of its own travel per step); a robot
    whose load is shorter holds its end pose, still loaded, until the longer one ends.
 3. For each robot, every IK branch at its start TCP (on its grip pin) is walked along its own
-   path by the one-robot path check (:func:`casp_twin.placement.search._path_check`: one branch, the
+   path by the one-robot path check (:func:`casp_twin.placement.common._path_check`: one branch, the
    solution nearest the previous configuration, no joint step over ``max_joint_step``, joint
    limits), first at coarse steps for all set-ups, then at every step for the pairs walked.
 4. Pairs of surviving branches (one per robot) at one set-up are ranked by the smaller of the
@@ -44,17 +44,30 @@ import numpy as np
 
 from ..errors import InputError
 from ..kernels.ik import LABELS
-from ..models.poses import matrix_to_abc
 from ..models.setup import RobotPart, _fin
-from .shared import _kn, _statics, path_collision_shared
+from .common import (
+    ROBOTS,
+    _check_path_options,
+    _footprint_ok,
+    _robot_ctx,
+    _statics,
+    check_prefer,
+    fixture_points,
+    heights,
+    nearest_done,
+    nearest_key,
+    roles,
+)
+from .results import Answer
 from .split import _block_rot as _blockrot
+from .text import format_independent  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
+from .world import path_collision_pair
 
 __all__ = ["IndependentCandidate", "IndependentResult", "format_independent", "independent_world", "place_independent", "to_placement"]
 
 _MAX_WALK = 60  # branch pairs walked (fine path check, collision check), best first
 _MAX_STEPS = 20000  # common time steps (both robots)
 _WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
-ROBOTS = ("robot_1", "robot_2")
 
 
 def _rz(a: float) -> np.ndarray:
@@ -139,7 +152,7 @@ class IndependentCandidate:
 
 
 @dataclass
-class IndependentResult:
+class IndependentResult(Answer):
     """The answer of :func:`place_independent`."""
 
     motion: str
@@ -155,6 +168,16 @@ class IndependentResult:
     stats: dict = field(default_factory=dict)
     spec: dict = field(default_factory=dict)
     loads: dict = field(default_factory=dict)  # per robot: load paths, duration, required wrench
+
+    mode = "independent"  # the set-up (the protocol of casp_twin.placement.place)
+
+    def plan(self, cand, cell, motion):
+        """``cand`` as the common :class:`casp_twin.models.setup.SetupPlan` (:func:`to_placement`)."""
+        return to_placement(cand, cell, motion)
+
+    def format(self, cell=None) -> str:
+        """What ``casp place`` prints (:func:`format_independent`)."""
+        return format_independent(self, cell)
 
     def to_json(self, cell=None) -> dict:
         out: dict[str, Any] = {"motion": self.motion, "two_robot_mode": "independent", "feasible": self.feasible,
@@ -195,11 +218,11 @@ class _Arm:
         self.duration = max(lp.duration for lp in paths)
 
     def schedule(self, G: np.ndarray, tau: np.ndarray):
-        """The robot's :class:`casp_twin.placement.search.Schedule` in its base frame on the common
+        """The robot's :class:`casp_twin.placement.common.Schedule` in its base frame on the common
         time base ``tau`` (S,) [s]; ``G``: (3, 3) robot_1's base axes (the file's) -> its base
-        axes, the set-up's turn included (:func:`casp_twin.placement.search.schedule_at`: each path at its
+        axes, the set-up's turn included (:func:`casp_twin.placement.common.schedule_at`: each path at its
         own speed, holding its end once done)."""
-        from .search import schedule_at
+        from .common import schedule_at
 
         return schedule_at(self.paths, tau, G)
 
@@ -254,7 +277,7 @@ def _robot_paths(prob: _Problem, i: int, P: np.ndarray, sched, Rc: np.ndarray, m
     """Robot i's branches at its start TCP for reference points ``P`` (N, 3) [cell] of one
     turn (component frame ``Rc`` in cell axes), walked along steps ``idx``. Returns ``(n,
     code, minm, p0, q0)`` of every branch that stays on one branch inside the limits."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     rc = prob.rctx[i]
     Tb = np.linalg.inv(rc.T_cell_base)
@@ -287,6 +310,8 @@ def place_independent(
     fallbacks: bool = True,
     rotations=None,
     max_walk: int = _MAX_WALK,
+    prefer_xy=None,
+    snap: bool = True,
 ) -> IndependentResult:
     """Place a two-robot motion of mode ``independent`` (module doc); ranked, top ``top_k``.
 
@@ -302,8 +327,10 @@ def place_independent(
             when nothing is feasible, try changed set-ups (suggestions); rotations: the turns
             [deg] to try (default: the motion's ``component.rotations_deg``); max_walk: the
             most branch pairs walked through the fine path check and the collision check.
+            prefer_xy: rank by the fixture's distance to this point (x, y) [m, cell frame],
+            feasible first, instead of by margin. snap: the fixture at slot crossings only;
+            False: also on a 10 cm grid (:func:`casp_twin.placement.common.fixture_points`).
     """
-    from .search import _check_path_options, _footprint_ok, _robot_ctx
 
     t0 = time.perf_counter()
     spec = getattr(motion, "two_robot", None)
@@ -311,9 +338,8 @@ def place_independent(
     if spec is None or getattr(spec, "mode", None) != "independent":
         raise InputError(f"{src}: needs a two_robot block of mode independent (docs/two-robot.md)")
     top_k, step, safety, astep, mjs, margin = _check_path_options(top_k, step, safety, angle_step_deg, max_joint_step_deg, margin)
-    names = list(robots) if robots is not None else list(cell.robot_names)[:2]
-    if len(names) != 2 or names[0] == names[1]:
-        raise InputError(f"two_robot mode independent needs two different robots of the cell, got {names}")
+    prefer_xy = check_prefer(prefer_xy)
+    names = roles(cell, robots, "independent")
     rctx = _robot_ctx(cell, names)
     prob = _Problem(cell, motion, rctx, step, astep)
     rots = tuple(spec.rotations if rotations is None else rotations)
@@ -328,11 +354,8 @@ def place_independent(
                             "tcp_from_load_point_m": a.tcp_dist}
     # 1. set-ups: turns x heights x slot crossings
     fld = cell.field
-    nx, ny = fld.slot_counts
-    X, Y = np.meshgrid(fld.slot_offset[0] + np.arange(nx) * fld.slot_pitch[0], fld.slot_offset[1] + np.arange(ny) * fld.slot_pitch[1])
-    xy_all = np.column_stack([X.ravel(), Y.ravel()])
-    lo, hi = motion.z_interval
-    zs = [lo] if hi <= lo else list(np.linspace(lo, hi, max(1, math.ceil((hi - lo) / 0.05 - 1e-9)) + 1))
+    xy_all = fixture_points(fld, snap)
+    zs = heights(motion)
     z0 = prob.z0
     fp = motion.fixture.footprint
     setups = []  # (rotation, yaw, P (N, 3))
@@ -380,6 +403,8 @@ def place_independent(
     # larger) of coarse margins bounds the fine pair in the ranking's lexicographic order)
     pairs.sort(key=lambda p: (-round(p[0], 6), -round(max(p[5]), 6), round(float(setups[p[1]][2][p[2]][0]), 6),
                               round(float(setups[p[1]][2][p[2]][1]), 6), setups[p[1]][0], p[3][0], p[4][0]))
+    if prefer_xy is not None:  # nearest first among the pairs that may carry the loads (stable: then as above)
+        pairs.sort(key=lambda p: (p[0] < safety, nearest_key(setups[p[1]][2][p[2]], prefer_xy, 0.0)[0]))
     coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
     robots_cc = None
     cands: list[IndependentCandidate] = []
@@ -390,7 +415,13 @@ def place_independent(
     stats["fine_path_failed"] = 0
     for ub, si, n, a1, a2, mc in pairs:
         good = sorted((c for c in cands if c.feasible), key=_rank_key)
-        if len(good) >= top_k and _beats(good[top_k - 1], ub, max(mc)):
+        if prefer_xy is not None:
+            if nearest_done([nearest_key(c.fixture_point, prefer_xy, c.min_margin) for c in good], top_k,
+                            nearest_key(setups[si][2][n], prefer_xy, ub)):
+                break
+            if ub < safety and good:
+                break  # none left can carry the loads
+        elif len(good) >= top_k and _beats(good[top_k - 1], ub, max(mc)):
             break
         if ub < safety and not good and cands and _beats(min(cands, key=_rank_key), ub, max(mc)):
             break  # none left can carry the loads or come closer than the closest found
@@ -413,11 +444,11 @@ def place_independent(
         parts = cand.parts
         if collision and cand.min_margin >= safety:
             if robots_cc is None:
-                from .search import _cached_robot
+                from .common import _cached_robot
 
                 robots_cc = {pl.name: _cached_robot(pl) for pl in cell.robots}
             world, names_map = independent_world(cell, robots_cc, motion, cand, margin)
-            hit = path_collision_shared(world, [(parts[0].robot, parts[0].Q), (parts[1].robot, parts[1].Q)])
+            hit = path_collision_pair(world, [(parts[0].robot, parts[0].Q), (parts[1].robot, parts[1].Q)])
             coll["checked"] += 1
             if hit is not None:
                 i_hit = 0 if hit["robot"] == parts[0].robot else 1
@@ -435,7 +466,8 @@ def place_independent(
                 continue
         cands.append(cand)
     stats["walked"] = walked
-    cands.sort(key=_rank_key)
+    rank = _rank_key if prefer_xy is None else (lambda c: (not c.feasible, nearest_key(c.fixture_point, prefer_xy, c.min_margin), _rank_key(c)))
+    cands.sort(key=rank)
     feas = [c for c in cands if c.feasible][:top_k]
     res = IndependentResult(motion.name, bool(feas), feas[0] if feas else None, feas[1:], safety, step, collision=coll,
                             stats=stats, spec=spec.to_json(), loads=loads)
@@ -475,7 +507,7 @@ def place_independent(
 
 def _fine_part(prob: _Problem, i: int, rot: int, code: int, p0, q0, mjs: float) -> RobotPart | None:
     """Robot i's branch at every common step, or None when it fails between coarse steps."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     rc = prob.rctx[i]
     sched = prob.arms[i].schedule(prob.G(i, rot), prob.tau)
@@ -643,81 +675,6 @@ def _suggest(cell, motion, names, step, safety, margin, collision, angle_step_de
                 out.append({"change": f"reduce {p.robot}'s load to {m / safety:.3f} x its required wrench (the closest placement's margin at safety {safety:g})",
                             "min_margin": m, "feasible": False, "step": res.step, "kind": "reduce_load"})
     return out
-
-
-# --------------------------------------------------------------------------- the report
-
-
-def format_independent(res: IndependentResult, cell=None) -> str:
-    """What ``casp place`` prints for a two-robot motion of mode independent."""
-    from ..models.cell import slot_coordinates
-
-    comp = res.spec.get("component", {})
-    lines = [f"motion {res.motion} (two robots, independent load paths on one clamped component): {res.message}"]
-    lines.append(f"  component: {comp.get('name') or 'component'}, box {' x '.join(f'{v:g}' for v in comp.get('size_m', []))} m"
-                 + (f", {comp['mass_kg']:g} kg (carried by the fixture)" if comp.get("mass_kg") else ""))
-    c = res.best or res.closest
-    if c is not None:
-        P = c.ref_point
-        fx, fy = c.fixture_point
-        slot = ""
-        if cell is not None:
-            sl = slot_coordinates(cell, c.fixture_point)
-            slot = f", slot crossing ({sl['index'][0]:g}, {sl['index'][1]:g})" if sl["on_grid"] else f", slot index ({sl['index'][0]:.2f}, {sl['index'][1]:.2f})"
-        lines.append(f"  {'best' if res.best is not None else 'closest (infeasible)'}: set-up turned {c.rotation_deg} deg "
-                     f"(component x along cell ({math.cos(c.fixture_yaw) + 0.0:.3g}, {math.sin(c.fixture_yaw) + 0.0:.3g}, 0)); reference point "
-                     f"({P[0]:.3f}, {P[1]:.3f}, {P[2]:.3f}) m (cell frame); fixture ({fx:.3f}, {fy:.3f}) m{slot}, yaw {math.degrees(c.fixture_yaw):.1f} deg")
-        lines.append(f"  common time base: {len(c.tau)} steps over {c.tau[-1]:.1f} s, safety {res.safety:g}; two-robot margin min "
-                     f"{c.min_margin:.3f} at step {c.min_step} (t = {c.tau[c.min_step]:.1f} s), start {c.margin[0]:.3f}, end {c.margin[-1]:.3f}")
-        for i, p in enumerate(c.parts):
-            role = ROBOTS[i]
-            ld = res.loads.get(role, {})
-            x, y, z = p.T_base_start[:3, 3]
-            xc, yc, zc = p.T_cell_start[:3, 3]
-            abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in matrix_to_abc(p.T_base_start[:3, :3]))
-            k = int(np.argmin(p.margins))
-            lj = f"A{int(p.limiting[k])}" if p.limiting[k] > 0 else "-"
-            lp = c.load_points[i] if c.load_points else None
-            hold = f", then holds its end pose, loaded, from {ld['holds_from_s']:.1f} s" if ld.get("holds_from_s") is not None else ""
-            lines.append(f"  {p.robot} ({role}: {', '.join(ld.get('load_paths', []))}; {ld.get('duration_s', 0.0):.1f} s{hold}): branch {p.branch}")
-            if lp is not None:
-                lines.append(f"    load point ({lp[0]:.3f}, {lp[1]:.3f}, {lp[2]:.3f}) m cell frame; TCP on its grip pin {ld.get('tcp_from_load_point_m', 0.0):.3f} m out")
-            lines.append(f"    start TCP ({x:.3f}, {y:.3f}, {z:.3f}) m base frame, ({xc:.3f}, {yc:.3f}, {zc:.3f}) m cell frame, A, B, C = {abc} deg")
-            lines.append("    q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in p.Q[0]) + "] deg")
-            lines.append(f"    margin for its own load: min {p.margins[k]:.3f} ({lj}) at step {k}, start {p.margins[0]:.3f}, end {p.margins[-1]:.3f}")
-            lines.append(f"    its required wrench at its TCP (cell axes, termination values included): {_kn(p.w_cell[0])}")
-        S = len(c.margin)
-        ks = sorted(set(np.round(np.linspace(0, S - 1, min(S, 6))).astype(int).tolist()) | {c.min_step})
-        lines.append("  margins along the common time base (step, t [s]: " + ", ".join(p.robot for p in c.parts) + ", two-robot):")
-        lines.append("    " + "; ".join(f"{k}, {c.tau[k]:.0f}: {c.parts[0].margins[k]:.3f}, {c.parts[1].margins[k]:.3f}, {c.margin[k]:.3f}" for k in ks))
-    if res.collision is None:
-        if c is not None:
-            lines.append("  collisions not checked (--no-collision)")
-    elif res.collision["checked"] or c is not None:
-        cr = res.collision
-        lines.append(f"  collisions (clearance {cr['margin_m']:g} m, both robots at every common step, the component static, the grip pins "
-                     f"at their start and end poses): {cr['rejected']} of {cr['checked']} checked placements rejected")
-        for r in cr["reasons"][:3]:
-            lines.append(f"    rejected fixture ({r['fixture_point'][0]:.3f}, {r['fixture_point'][1]:.3f}) m, turn {r['rotation_deg']} deg, "
-                         f"{' + '.join(r['branches'])}: {r['reason']}")
-    if res.suggestions:
-        lines.append("  suggestions (the motion file is unchanged; edit it to try one):")
-    for i, sg in enumerate(res.suggestions):
-        if sg.get("kind") == "reduce_load":  # computed from the closest placement, not placed again
-            lines.append(f"    {i + 1}. {sg['change']}: the closest placement (margin {sg['min_margin']:.3f} now) would then "
-                         f"carry it at margin {res.safety:g} (not placed again; its collisions not checked)")
-            continue
-        m = "no placement" if sg["min_margin"] is None else f"margin {sg['min_margin']:.3f}"
-        ok = "FEASIBLE" if sg["feasible"] else "not feasible"
-        where = f" at fixture ({sg['fixture_point'][0]:.3f}, {sg['fixture_point'][1]:.3f}) m" if sg.get("fixture_point") else ""
-        why = f"; it collides: {sg['collision']}" if sg.get("collision") else (f"; {sg['note']}" if sg.get("note") else "")
-        lines.append(f"    {i + 1}. {sg['change']}: {m}, {ok}{where} (path checked at {1000 * sg['step']:g} mm steps){why}")
-    st = res.stats
-    lines.append(f"  searched {st.get('setups', 0)} set-ups ({len(st.get('rotations_deg', []))} turns), branch paths {st.get('branch_paths')}, "
-                 f"{st.get('pairs', 0)} branch pairs, walked {st.get('walked', 0)} in {st.get('total_s', 0.0):.2f} s")
-    lines.append("  not modelled: the component's deformation (each robot's path is its own; under the other robot's load its load point "
-                 "moves, which the cell's force control must follow)")
-    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- the dry run's input

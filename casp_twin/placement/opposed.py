@@ -14,7 +14,7 @@ is ``specimen.length_m``. So the TCPs lie on the axis, ``free + g_1/2 + g_2/2`` 
 other robot's TCP frame is the loader's turned 180 deg about its x axis (tool z axes face
 each other, jaw faces aligned), and the specimen's centre is the middle of its free length.
 
-Search (numpy, reusing the one-robot placement's pieces, :mod:`casp_twin.placement.search`):
+Search (numpy, reusing the pieces every set-up shares, :mod:`casp_twin.placement.common`):
 
 1. Axes: the load frame ``orientation_abc_deg`` (the loader's base frame) turned about the
    vertical by each ``search.yaw_deg`` and both jaws turned about the axis by each
@@ -22,7 +22,7 @@ Search (numpy, reusing the one-robot placement's pieces, :mod:`casp_twin.placeme
    (x, y; the space above the field between the robots) at the start height(s)
    ``start.z_m`` (robot_1's base frame, every 5 cm of an interval).
 2. For each robot every IK branch at its start TCP, walked along its path on coarse steps
-   (2 cm / 10 deg) by :func:`casp_twin.placement.search._path_check` (one branch, nearest solution,
+   (2 cm / 10 deg) by :func:`casp_twin.placement.common._path_check` (one branch, nearest solution,
    joint step bound, joint limits), margins for its own wrench (the loader: the load path's;
    the other: the opposed wrench at the start).
 3. Every pair of surviving branches at one centre and axis gets the smaller of the two
@@ -51,9 +51,21 @@ from ..errors import InfeasibleError, InputError
 from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
 from ..models.setup import RobotPart, _fin
-from .shared import path_collision_shared
+from .common import (
+    _cached_robot,
+    _check_path_options,
+    _robot_ctx,
+    check_prefer,
+    heights,
+    nearest_done,
+    nearest_key,
+    roles,
+)
+from .results import Answer
 from .split import _block_rot as _blockrot
-from .split import adjoint_to, opposed_wrenches
+from .split import opposed_wrenches
+from .text import format_opposed  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
+from .world import path_collision_pair
 
 __all__ = ["OpposedCandidate", "OpposedResult", "format_opposed", "opposed_world", "place_opposed", "to_placement"]
 
@@ -135,7 +147,7 @@ class OpposedCandidate:
 
 
 @dataclass
-class OpposedResult:
+class OpposedResult(Answer):
     """The answer of :func:`place_opposed`."""
 
     motion: str
@@ -152,6 +164,16 @@ class OpposedResult:
     stats: dict = field(default_factory=dict)
     loader: str = ""
     required: tuple = ()  # (6,) the loader's wrench at its TCP in its load frame [N, N*m] (termination values included)
+
+    mode = "opposed"  # the set-up (the protocol of casp_twin.placement.place)
+
+    def plan(self, cand, cell, motion):
+        """``cand`` as the common :class:`casp_twin.models.setup.SetupPlan` (:func:`to_placement`)."""
+        return to_placement(cand, cell, motion)
+
+    def format(self, cell=None) -> str:
+        """What ``casp place`` prints (:func:`format_opposed`)."""
+        return format_opposed(self, cell)
 
     def to_json(self, cell=None) -> dict:
         out: dict[str, Any] = {"motion": self.motion, "two_robot_mode": "opposed", "feasible": self.feasible,
@@ -179,7 +201,7 @@ class _Axis:
     """One tried specimen axis (yaw, roll): both robots' schedules in their base frames."""
 
     def __init__(self, prob, yaw_deg: float, roll_deg: float):
-        from .search import Schedule, make_schedule
+        from .common import Schedule, make_schedule
 
         self.yaw_deg, self.roll_deg = float(yaw_deg), float(roll_deg)
         iL, iO = prob.iL, 1 - prob.iL
@@ -256,7 +278,7 @@ def _centres(prob, zs) -> np.ndarray:
 def _screen(prob, ax: _Axis, C: np.ndarray, mjs: float):
     """Per robot: (N, 8) screened margin (-inf: no path), start configurations (N, 8, 6), base
     positions (N, 3), the condition number at the start (N, 8) (inf: no solution)."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     out = []
     for i, rc in enumerate(prob.rctx):
@@ -279,7 +301,7 @@ def _screen(prob, ax: _Axis, C: np.ndarray, mjs: float):
 
 def _fine(prob, ax: _Axis, c: np.ndarray, codes, q0s, mjs: float, safety: float) -> OpposedCandidate | None:
     """Both paths at every step and both margins with the exact wrench of every step."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     Qs, pts = [], []
     for i, rc in enumerate(prob.rctx):
@@ -378,6 +400,7 @@ def place_opposed(
     collision: bool = True,
     margin: float = 0.02,
     fallbacks: bool = True,
+    prefer_xy=None,
 ) -> OpposedResult:
     """Place a two-robot motion of mode ``opposed`` (module doc); ranked, top ``top_k``.
 
@@ -390,8 +413,9 @@ def place_opposed(
             joint change between two steps [deg]; collision / margin: the collision check and
             its clearance [m]; fallbacks: when nothing is feasible, try other roles and a wider
             axis search (steps of at least 5 mm) as suggestions.
+            prefer_xy: rank by the distance of the specimen's centre (x, y) to this point [m,
+            cell frame], feasible first, instead of by margin.
     """
-    from .search import _cached_robot, _check_path_options, _robot_ctx
 
     t0 = time.perf_counter()
     spec = getattr(motion, "two_robot", None)
@@ -399,10 +423,8 @@ def place_opposed(
     if spec is None or getattr(spec, "mode", None) != "opposed":
         raise InputError(f"{src}: two_robot.mode must be opposed for place_opposed")
     top_k, step, safety, astep, mjs, margin = _check_path_options(top_k, step, safety, angle_step_deg, max_joint_step_deg, margin)
-    names = list(cell.robot_names)[:2] if robots is None else list(robots)
-    if len(names) != 2 or len(set(names)) != 2:
-        raise InputError(f"two_robot mode opposed needs two robots of the cell, got {names}")
-    rctx = _robot_ctx(cell, names)
+    prefer_xy = check_prefer(prefer_xy)
+    rctx = _robot_ctx(cell, roles(cell, robots, "opposed"))
     robots_cc = {pl.name: _cached_robot(pl) for pl in cell.robots}
     prob = _Problem(cell, motion, rctx, step, astep)
     stats: dict = {}
@@ -418,13 +440,11 @@ def place_opposed(
                 res.stats = stats
                 return res
 
-    lo, hi = motion.z_interval
-    zs = [lo] if hi <= lo else list(np.linspace(lo, hi, max(1, math.ceil((hi - lo) / 0.05 - 1e-9)) + 1))
-    C = _centres(prob, zs)
+    C = _centres(prob, heights(motion))
     stats["centres"] = len(C)
     axes = [_Axis(prob, y, r) for y in spec.yaw_deg for r in spec.roll_deg]
     stats["axes"] = len(axes)
-    from .search import required_wrench
+    from .common import required_wrench
 
     res.required = tuple(float(v) for v in sum(required_wrench(lp) for lp in motion.load_paths))
     stats["path_steps"] = axes[0].S
@@ -447,6 +467,8 @@ def place_opposed(
         return _finish(res, cell, motion, prob, stats, t0, fallbacks, collision, margin, angle_step_deg, max_joint_step_deg)
     rows.sort(key=lambda r: (-round(r[0], 6), round(r[5], 3), abs(axes[r[1]].yaw_deg), axes[r[1]].roll_deg % 360.0,
                              round(C[r[2]][0], 6), round(C[r[2]][1], 6), round(C[r[2]][2], 6), r[3], r[4]))
+    if prefer_xy is not None:  # nearest first among the rows that may carry the load (stable: then as above)
+        rows.sort(key=lambda r: (r[0] < safety, nearest_key(C[r[2]], prefer_xy, 0.0)[0]))
 
     # 3. the best pairs: the collision check at the start (cheap, one world per centre and
     # axis), then both paths at every step and the collision check along the whole path
@@ -471,7 +493,12 @@ def place_opposed(
 
     for v, k, n, c1, c2, _cc in rows[:_MAX_START]:
         good = sorted((c for c in cands if c.feasible), key=lambda c: -c.min_margin)
-        if len(good) >= top_k and good[top_k - 1].min_margin >= v * (1 - 1e-9):
+        if prefer_xy is not None:
+            if nearest_done([nearest_key(c.centre, prefer_xy, c.min_margin) for c in good], top_k, nearest_key(C[n], prefer_xy, v)):
+                break
+            if good and v < safety:
+                break  # none left can carry the load
+        elif len(good) >= top_k and good[top_k - 1].min_margin >= v * (1 - 1e-9):
             break
         if walked >= _MAX_WALK:
             break
@@ -488,7 +515,7 @@ def place_opposed(
             hit = alone.get((k, n, 0, c1)) or alone.get((k, n, 1, c2))
             if hit is None:
                 stats["start_checked"] += 1
-                hit = path_collision_shared(world, [(names2[0], q0s[0][None]), (names2[1], q0s[1][None])])
+                hit = path_collision_pair(world, [(names2[0], q0s[0][None]), (names2[1], q0s[1][None])])
                 if hit is not None:
                     i_hit = names2.index(hit["robot"])
                     other = names2[1 - i_hit] + "/"
@@ -503,16 +530,17 @@ def place_opposed(
             stats["fine_path_failed"] += 1
             continue
         if check:
-            hit = path_collision_shared(world, [(names2[0], cand.parts[0].Q), (names2[1], cand.parts[1].Q)])
+            hit = path_collision_pair(world, [(names2[0], cand.parts[0].Q), (names2[1], cand.parts[1].Q)])
             if hit is not None:
                 reject(hit, v, ax, C[n], (LABELS[c1], LABELS[c2]), cand)
                 continue
         cands.append(cand)
     stats["verified"] = len(cands)
-    cands.sort(key=_rank_key)
+    rank = _rank_key if prefer_xy is None else (lambda c: (nearest_key(c.centre, prefer_xy, c.min_margin), _rank_key(c)))
+    cands.sort(key=rank)
     feas = [c for c in cands if c.feasible][:top_k]
     if not feas and first_hit is not None:
-        cands = sorted(cands + [first_hit], key=_rank_key)
+        cands = sorted(cands + [first_hit], key=rank)
     res.collision = coll
     res.feasible = bool(feas)
     res.best = feas[0] if feas else None
@@ -551,17 +579,18 @@ def _finish(res, cell, motion, prob, stats, t0, fallbacks, collision, margin, an
     return res
 
 
-def swap_role(motion, cell, role: str):
+def swap_role(motion, cell, role: str, robots=None):
     """The same opposed test with another load paths' role (``robot_1``, ``robot_2``, ``any``):
     the new loader's load frame is the old one turned 180 deg about its x axis, in the new
     loader's base frame. Only for load paths with axial force, torsion and travel along the
     axis (module doc of :mod:`casp_twin.models.two_robot`: the direction is always along z); lateral
-    wrench components return None (their opposite is not the same load path)."""
+    wrench components return None (their opposite is not the same load path). ``robots``: the
+    robots in the roles robot_1, robot_2 (default: the cell's first two)."""
     from ..models.poses import matrix_to_abc
 
     spec = motion.two_robot
     new_loader = "robot_1" if role == "any" else role
-    names = list(cell.robot_names)[:2]
+    names = list(cell.robot_names)[:2] if robots is None else list(robots)
     Rb = {n: cell.T_cell_base(n)[:3, :3] for n in names}
     old_b, new_b = names[0 if spec.loader == "robot_1" else 1], names[0 if new_loader == "robot_1" else 1]
     lps = []
@@ -584,7 +613,7 @@ def _suggest(cell, motion, prob, step, safety, collision, margin, angle_step_deg
     for role in ("robot_1", "robot_2", "any"):
         if role == spec.role:
             continue
-        m2 = swap_role(motion, cell, role)
+        m2 = swap_role(motion, cell, role, [rc.name for rc in prob.rctx])
         if m2 is not None:
             what = "both robots move, half the travel each" if role == "any" else f"{role} runs the load, the other resists"
             trials.append((f"load_paths[*].robot: {role} ({what}; orientation_abc_deg {', '.join(f'{v:g}' for v in np.round(m2.load_paths[0].abc_deg, 3))} in {role if role != 'any' else 'robot_1'}'s base frame)", m2))
@@ -596,7 +625,7 @@ def _suggest(cell, motion, prob, step, safety, collision, margin, angle_step_deg
     st = max(step, 0.005)
     out = []
     for text, m2 in trials:
-        r = place_opposed(cell, m2, top_k=1, step=st, safety=safety, angle_step_deg=angle_step_deg, max_joint_step_deg=max_joint_step_deg,
+        r = place_opposed(cell, m2, [rc.name for rc in prob.rctx], top_k=1, step=st, safety=safety, angle_step_deg=angle_step_deg, max_joint_step_deg=max_joint_step_deg,
                           collision=collision, margin=margin, fallbacks=False)
         c = r.best or r.closest
         out.append({"change": text, "min_margin": None if c is None else c.min_margin, "feasible": bool(r.feasible), "step": st,
@@ -616,7 +645,7 @@ def to_placement(cand: OpposedCandidate, cell, motion):
     pose), no fixture, the specimen law along the specimen's axis."""
     from ..engines.timing import LoadComponent
     from ..models.setup import ArmLoad, Body, Grip, SetupPlan
-    from .search import _cached_robot
+    from .common import _cached_robot
 
     spec = motion.two_robot
     names = [p.robot for p in cand.parts]
@@ -692,66 +721,3 @@ def to_placement(cand: OpposedCandidate, cell, motion):
                              tuple(grips), None, bool(cand.feasible), info, tuple(float(v) for v in a))
 
 
-# --------------------------------------------------------------------------- the report
-
-
-def _kn(w) -> str:
-    return (f"f = ({w[0] / 1e3:.2f}, {w[1] / 1e3:.2f}, {w[2] / 1e3:.2f}) kN, "
-            f"t = ({w[3] / 1e3:.2f}, {w[4] / 1e3:.2f}, {w[5] / 1e3:.2f}) kN*m")
-
-
-def format_opposed(res: OpposedResult, cell=None) -> str:
-    """What ``casp place`` prints for an opposed two-robot motion."""
-    from ..models.poses import matrix_to_abc
-
-    sp = res.spec
-    role = sp.get("role")
-    how = "both robots move, half the travel each" if role == "any" else f"{res.loader} runs the load, the other resists"
-    lines = [f"motion {res.motion} (two robots, opposed: the specimen between the grippers, no fixture; {how}): {res.message}"]
-    if len(res.required):
-        lines.append(f"  {res.loader}'s wrench at its TCP in its load frame (z along the specimen toward the other robot; termination values included): {_kn(res.required)}")
-    gl = sp.get("grip_length_m")
-    lines.append(f"  specimen: diameter {1000 * sp['specimen_diameter_m']:g} mm, free length {sp['specimen_free_length_m']:g} m, grips {gl[0]:g} / {gl[1]:g} m ({sp.get('grip_length_source')})")
-    c = res.best or res.closest
-    if c is not None:
-        ce, ax = c.centre, c.axis
-        lines.append(f"  {'best' if res.best is not None else 'closest (infeasible)'}: specimen centre ({ce[0]:.3f}, {ce[1]:.3f}, {ce[2]:.3f}) m (cell frame), "
-                     f"axis ({ax[0]:.3f}, {ax[1]:.3f}, {ax[2]:.3f}) from robot_1's grip to robot_2's (yaw {c.yaw_deg:g} deg, roll {c.roll_deg:g} deg), TCPs {c.tcp_distance:.3f} m apart")
-        if c.collision:
-            lines.append(f"    collides: {c.collision}")
-        lines.append(f"  path: {len(c.margin)} steps ({res.step * 1e3:g} mm apart), safety {res.safety:g}; "
-                     f"margin (the smaller of the two) min {c.min_margin:.3f} at step {c.min_step}, start {c.margin[0]:.3f}, end {c.margin[-1]:.3f}")
-        for p in c.parts:
-            x, y, z = p.T_base_start[:3, 3]
-            xc, yc, zc = p.T_cell_start[:3, 3]
-            abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in matrix_to_abc(p.T_base_start[:3, :3]))
-            k = int(np.argmin(p.margins))
-            lj = f"A{int(p.limiting[k])}" if p.limiting[k] > 0 else "-"
-            what = "moves half the travel" if role == "any" else ("runs the load" if p.robot == res.loader else "holds still and resists")
-            lines.append(f"  {p.robot} ({what}): branch {p.branch}; start TCP ({x:.3f}, {y:.3f}, {z:.3f}) m base frame, ({xc:.3f}, {yc:.3f}, {zc:.3f}) m cell frame, A, B, C = {abc} deg")
-            lines.append("    q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in p.Q[0]) + "] deg")
-            lines.append(f"    margin for its wrench: min {p.margins[k]:.3f} ({lj}) at step {k}, start {p.margins[0]:.3f}, end {p.margins[-1]:.3f}")
-            lines.append(f"    its wrench at its TCP at the start (cell axes): {_kn(p.w_cell[0])}; base axes: {_kn(p.w_base(0))}")
-        p1, p2 = (p.T_cell_start[:3, 3] for p in c.parts)
-        tot = adjoint_to(p1, p1) @ c.parts[0].w_cell[0] + adjoint_to(p2, p1) @ c.parts[1].w_cell[0]
-        lines.append(f"  equal and opposite through the specimen: both wrenches together about robot_1's TCP at the start: "
-                     f"|f| = {np.linalg.norm(tot[:3]):.3g} N, |t| = {np.linalg.norm(tot[3:]):.3g} N*m")
-    if res.collision is None:
-        if c is not None:
-            lines.append("  collisions not checked (--no-collision)")
-    else:
-        cr = res.collision
-        lines.append(f"  collisions (clearance {cr['margin_m']:g} m, both robots at every step, the specimen between the jaws): {cr['rejected']} of {cr['checked']} checked placements rejected")
-        for r in cr["reasons"][:3]:
-            ce = r["specimen_centre"]
-            lines.append(f"    rejected centre ({ce[0]:.3f}, {ce[1]:.3f}, {ce[2]:.3f}) m, yaw {r['yaw_deg']:g}, roll {r['roll_deg']:g}, {' + '.join(r['branches'])}: {r['reason']}")
-    if res.suggestions:
-        lines.append("  suggestions (the motion file is unchanged; edit it to try one):")
-    for i, sg in enumerate(res.suggestions):
-        m = "no placement" if sg["min_margin"] is None else f"margin {sg['min_margin']:.3f}"
-        ok = "FEASIBLE" if sg["feasible"] else "not feasible"
-        lines.append(f"    {i + 1}. {sg['change']}: {m}, {ok} (path checked at {1000 * sg['step']:g} mm steps)")
-    st = res.stats
-    lines.append(f"  searched {st.get('centres', 0)} specimen centres x {st.get('axes', 0)} axes, {st.get('pairs', 0)} branch pairs, "
-                 f"verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
-    return "\n".join(x for x in lines if x)

@@ -31,18 +31,41 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import permutations, product
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
-from ..kernels import ik as _ik
 from ..kernels.ik import LABELS
-from ..kernels.statics import COMPONENTS
-from ..models.poses import matrix_to_abc, pose_dict
+from ..models.poses import matrix_to_abc
+from .common import (  # noqa: F401 (re-exported: the pieces every set-up's search shares)
+    _FAIL_TEXT,
+    _ROBOT_CACHE,
+    _TURNS,
+    FAIL_IK,
+    FAIL_JUMP,
+    FAIL_NONE,
+    TWO_PI,
+    Schedule,
+    _cached_robot,
+    _check_path_options,
+    _check_pos,
+    _fixture_yaw,
+    _footprint_ok,
+    _path_check,
+    _robot_ctx,
+    _RobotCtx,
+    _rotvec_matrix,
+    grid_points,
+    heights,
+    make_schedule,
+    required_wrench,
+    schedule_at,
+    slot_crossings,
+)
+from .results import Candidate, PathStep, PlacementResult, Suggestion, _fin, format_report  # noqa: F401 (re-exported)
 
 __all__ = [
     "Candidate",
@@ -50,389 +73,9 @@ __all__ = [
     "PlacementResult",
     "Suggestion",
     "evaluate_start",
+    "format_report",
     "place",
 ]
-
-TWO_PI = 2.0 * math.pi
-_TURNS = np.array([-TWO_PI, 0.0, TWO_PI])
-FAIL_NONE, FAIL_IK, FAIL_JUMP = 0, 1, 2
-_FAIL_TEXT = {FAIL_NONE: "", FAIL_IK: "a step has no IK solution of the same branch inside the joint limits", FAIL_JUMP: "a joint jumps over the bound between two steps"}
-
-
-# --------------------------------------------------------------------------- results
-
-
-@dataclass(frozen=True)
-class PathStep:
-    """One step of the load path: TCP ``xyz`` (3,) and ``T`` (4, 4) in the robot base frame,
-    ``q`` (6,) [rad], ``required`` (6,) base-frame wrench [N, N*m], ``available`` (12,)
-    per-axis capacities (``statics.COMPONENTS``), ``margin`` of the full wrench,
-    ``limiting_joint`` 1..6 (None if none)."""
-
-    xyz: np.ndarray
-    T: np.ndarray
-    q: np.ndarray
-    required: np.ndarray
-    available: np.ndarray
-    margin: float
-    limiting_joint: int | None
-
-    def to_json(self) -> dict:
-        return {
-            "xyz": [float(v) for v in self.xyz],
-            "q": [float(v) for v in self.q],
-            "required": [float(v) for v in self.required],
-            "available": {c: float(v) for c, v in zip(COMPONENTS, self.available, strict=True)},
-            "margin": _fin(self.margin),
-        }
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A placement: robot, start pose, configuration and its proof along the path.
-
-    Attributes:
-        robot: the cell's robot name. T_base_start / T_cell_start: (4, 4) start TCP pose in the
-            robot base frame / the cell frame. q_start: (6,) [rad]. branch: IK branch label.
-        min_margin: the smallest margin of the full wrench along the path (feasible iff >=
-            the safety factor and ``failure`` is empty). limiting_joint: 1..6 at that step.
-        fixture_point: (x, y) [m] on the clamping field (cell frame) where the specimen is
-            clamped (below the start TCP). fixture_yaw: footprint rotation about cell z [rad].
-        path: the steps (empty for screening results). failure: why the path fails, or ''.
-        z: start height [m, base frame]. abc_deg: TCP orientation at the start [deg, base].
-    """
-
-    robot: str
-    T_base_start: np.ndarray
-    T_cell_start: np.ndarray
-    q_start: np.ndarray
-    branch: str
-    min_margin: float
-    limiting_joint: int | None
-    fixture_point: tuple[float, float]
-    fixture_yaw: float
-    path: tuple[PathStep, ...] = ()
-    failure: str = ""
-    feasible: bool = False
-    max_cond: float = float("nan")
-
-    @property
-    def z(self) -> float:
-        return float(self.T_base_start[2, 3])
-
-    @property
-    def abc_deg(self) -> np.ndarray:
-        return matrix_to_abc(self.T_base_start[:3, :3])
-
-    def to_json(self, with_path: bool = True) -> dict:
-        out = {
-            "feasible": bool(self.feasible),
-            "robot": self.robot,
-            "start_pose": pose_dict(self.T_base_start),
-            "start_pose_cell": pose_dict(self.T_cell_start),
-            "q_start": [float(v) for v in self.q_start],
-            "branch": self.branch,
-            "min_margin": _fin(self.min_margin),
-            "limiting_joint": self.limiting_joint,
-            "fixture_point": [float(v) for v in self.fixture_point],
-            "fixture_yaw_deg": math.degrees(self.fixture_yaw),
-            "max_condition_number": _fin(self.max_cond),
-        }
-        if self.failure:
-            out["failure"] = self.failure
-        if with_path:
-            out["path"] = [s.to_json() for s in self.path]
-        return out
-
-
-@dataclass(frozen=True)
-class Suggestion:
-    """A fallback: what to change in the set-up, and the best placement it gives.
-
-    ``strategy``: 'height', 'rotate_z', 'orientation' or 'reduce_load'; ``change``: in words;
-    ``z`` [m] and ``abc_deg`` (load path 0's orientation) of the changed motion; ``candidate``
-    (None for 'reduce_load'); ``min_margin`` of the changed motion; ``feasible`` (for the
-    loads); ``collision``: why its placement collides in the fixture world, or '' (not
-    checked, or collision-free)."""
-
-    strategy: str
-    change: str
-    z: float
-    abc_deg: tuple[float, float, float]
-    min_margin: float
-    feasible: bool
-    candidate: Candidate | None = None
-    load_scale: float | None = None
-    collision: str = ""
-
-    def to_json(self) -> dict:
-        out = {
-            "strategy": self.strategy,
-            "change": self.change,
-            "z": float(self.z),
-            "abc_deg": [float(v) for v in self.abc_deg],
-            "min_margin": _fin(self.min_margin),
-            "feasible": bool(self.feasible),
-        }
-        if self.load_scale is not None:
-            out["load_scale"] = float(self.load_scale)
-        if self.collision:
-            out["collision"] = self.collision
-        if self.candidate is not None:
-            c = self.candidate
-            out.update(
-                robot=c.robot,
-                start_pose=pose_dict(c.T_base_start),
-                start_pose_cell=pose_dict(c.T_cell_start),
-                branch=c.branch,
-                limiting_joint=c.limiting_joint,
-                fixture_point=[float(v) for v in c.fixture_point],
-            )
-        return out
-
-
-@dataclass
-class PlacementResult:
-    """The answer of :func:`place`: ``feasible``, ``best`` (a :class:`Candidate` or None),
-    ``alternatives`` (the next feasible ones, ranked), ``suggestions`` (when infeasible),
-    ``closest`` (the best infeasible candidate, for the report), ``stats`` (counts, timings),
-    ``collision`` (None when not checked; else ``checked``, ``rejected`` counts, ``margin_m`` and
-    ``reasons``: the rejected placements, best first, each with its closest pair and distance)."""
-
-    motion: str
-    feasible: bool
-    best: Candidate | None
-    alternatives: list[Candidate]
-    suggestions: list[Suggestion]
-    safety: float
-    step: float
-    closest: Candidate | None = None
-    angle_step_deg: float = 0.5
-    stats: dict = field(default_factory=dict)
-    message: str = ""
-    collision: dict | None = None
-
-    def to_json(self) -> dict:
-        out: dict[str, Any] = {"motion": self.motion, "feasible": self.feasible, "safety": self.safety, "step": self.step}
-        b = self.best
-        if b is not None:
-            out.update(b.to_json(with_path=True))
-            out["feasible"] = self.feasible
-        else:
-            for k in ("robot", "start_pose", "start_pose_cell", "q_start", "branch", "min_margin", "limiting_joint", "fixture_point"):
-                out[k] = None
-            out["path"] = []
-        out["alternatives"] = [c.to_json(with_path=False) for c in self.alternatives]
-        if not self.feasible:
-            out["suggestions"] = [s.to_json() for s in self.suggestions]
-            if self.closest is not None:
-                out["closest"] = self.closest.to_json(with_path=False)
-        out["message"] = self.message
-        if self.collision is not None:
-            out["collision_rejected"] = self.collision
-        out["stats"] = self.stats
-        return out
-
-
-def _fin(v: float):
-    return float(v) if np.isfinite(v) else None
-
-
-# --------------------------------------------------------------------------- the load schedule
-
-
-def _rotvec_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(S, 3, 3) rotations about the unit ``axis`` (3,) by ``angle`` (S,) [rad] (Rodrigues)."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3)[None] + s * K[None] + (1 - c) * (K @ K)[None]
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """The motion in the robot base frame, independent of the start position.
-
-    Step k (0..n): TCP orientation ``R[k] @ R0`` and position ``p0 + d[k]``; required wrench
-    ``w`` (6,) base frame; ``dist[k]``: a bound on the joint motion scale between steps.
-    """
-
-    R0: np.ndarray  # (3, 3) TCP orientation at the start (load path 0's load frame)
-    d: np.ndarray  # (n+1, 3) [m]
-    R: np.ndarray  # (n+1, 3, 3)
-    w: np.ndarray  # (6,)
-    G: np.ndarray  # (3, 3) set-up rotation applied to every load frame
-
-    @property
-    def n(self) -> int:
-        return self.d.shape[0] - 1
-
-    def coarse(self, lin_step: float, ang_step: float, motion) -> np.ndarray:
-        """Step indices for screening: about ``lin_step`` [m] / ``ang_step`` [rad] apart."""
-        k = 1
-        for lp in motion.load_paths:
-            k = max(k, math.ceil(lp.angle / ang_step) if lp.rotary else math.ceil(lp.length / lin_step))
-        k = min(k, self.n)
-        return np.unique(np.round(np.linspace(0, self.n, k + 1)).astype(int))
-
-
-def required_wrench(lp) -> np.ndarray:
-    """The wrench (6,) [N, N*m] a load path requires, in its load frame: its nominal wrench,
-    each component raised to every force or torque termination value on it (a criterion
-    ``fz 26 kN`` on a nominal -25 kN: -26 kN; the sign is the nominal's, + where it is 0) and
-    the force or torque vector scaled up to a ``magnitude`` criterion. The robot must reach
-    the value at which the test is meant to stop."""
-    w = np.asarray(lp.wrench, dtype=float).copy()
-    names = ("fx", "fy", "fz", "ta", "tb", "tc")
-    for crit_set in lp.termination:
-        for c in crit_set:
-            if c.type not in ("force", "torque") or c.value is None:
-                continue
-            v = abs(float(c.value))
-            if c.component in names:
-                i = names.index(c.component)
-                w[i] = (math.copysign(1.0, w[i]) if w[i] != 0 else 1.0) * max(abs(w[i]), v)
-            else:  # magnitude of the force or the torque vector
-                part = slice(0, 3) if c.type == "force" else slice(3, 6)
-                nrm = float(np.linalg.norm(w[part]))
-                if nrm > 0 and nrm < v:
-                    w[part] *= v / nrm
-    return w
-
-
-def make_schedule(motion, step: float = 0.001, angle_step: float = math.radians(0.5), G=None) -> Schedule:
-    """Steps of the superimposed load paths (all start together, each at its own speed).
-
-    Args:
-        motion: a :class:`casp_twin.models.motion.Motion`.
-        step: linear step [m]; angle_step: rotary step [rad] (the finer one sets the count).
-        G: (3, 3) rotation applied to the whole set-up in the base frame (fallbacks).
-    """
-    G = np.eye(3) if G is None else np.asarray(G, dtype=float)
-    n = 1
-    for lp in motion.load_paths:
-        n = max(n, math.ceil(lp.angle / angle_step - 1e-9) if lp.rotary else math.ceil(lp.length / step - 1e-9))
-    return schedule_at(motion.load_paths, np.linspace(0.0, motion.duration, n + 1), G)
-
-
-def schedule_at(paths, t, G) -> Schedule:
-    """The :class:`Schedule` of superimposed load paths ``paths`` at motion times ``t (S,)``
-    [s]: all start together, each at its own speed, holding its end once done; ``G`` (3, 3):
-    the set-up's rotation in the base frame. The load frame is the first path's."""
-    t = np.asarray(t, dtype=float)
-    S = t.size
-    d = np.zeros((S, 3))
-    R = np.tile(np.eye(3), (S, 1, 1))
-    w = np.zeros(6)
-    for lp in paths:
-        Ri = G @ lp.R_load
-        frac = np.minimum(t / lp.duration, 1.0)
-        axis = Ri @ lp.direction
-        if lp.rotary:
-            R = _rotvec_matrix(axis, frac * lp.angle) @ R
-        else:
-            d += frac[:, None] * lp.length * axis[None, :]
-        wl = required_wrench(lp)
-        w += np.concatenate([Ri @ wl[:3], Ri @ wl[3:]])
-    return Schedule(G @ paths[0].R_load, d, R, w, G)
-
-
-# --------------------------------------------------------------------------- per robot context
-
-
-@dataclass
-class _RobotCtx:
-    name: str
-    robot: Any
-    T_cell_base: np.ndarray
-
-    def cell_xy_to_base(self, xy: np.ndarray, z_base: float) -> np.ndarray:
-        """Cell (x, y) [m] at base height ``z_base`` -> base-frame points (N, 3)."""
-        R, t = self.T_cell_base[:3, :3], self.T_cell_base[:3, 3]
-        P = np.column_stack([xy, np.full(len(xy), z_base * R[2, 2] + t[2])])
-        return (P - t) @ R  # R^T (P - t)
-
-    def base_to_cell(self, P: np.ndarray) -> np.ndarray:
-        return P @ self.T_cell_base[:3, :3].T + self.T_cell_base[:3, 3]
-
-
-def _footprint_ok(fld, xy: np.ndarray, half: tuple[float, float], yaw: float) -> np.ndarray:
-    ca, sa = math.cos(yaw), math.sin(yaw)
-    hx, hy = half
-    ex = abs(ca) * hx + abs(sa) * hy  # half extents of the rotated rectangle's bounding box
-    ey = abs(sa) * hx + abs(ca) * hy
-    tol = 1e-9
-    return (xy[:, 0] - ex >= -tol) & (xy[:, 0] + ex <= fld.length + tol) & (xy[:, 1] - ey >= -tol) & (xy[:, 1] + ey <= fld.width + tol)
-
-
-def _fixture_yaw(T_cell_base: np.ndarray, R0: np.ndarray) -> float:
-    """Footprint yaw: the load frame's x axis (or y if x is near vertical) projected on the field."""
-    Rc = T_cell_base[:3, :3] @ R0
-    ax = Rc[:, 0] if np.hypot(Rc[0, 0], Rc[1, 0]) > 0.2 else Rc[:, 1]
-    return math.atan2(ax[1], ax[0])
-
-
-# --------------------------------------------------------------------------- the path check
-
-
-def _path_check(rc: _RobotCtx, p0: np.ndarray, code: np.ndarray, q0: np.ndarray, sched: Schedule, idx: np.ndarray, max_joint_step: float, keep: bool = False):
-    """Check candidates along the steps ``idx`` (ascending, starting at 0), vectorised.
-
-    IK of every (candidate, step) pose and the margins run as one batch each; only the
-    choice of the solution nearest the previous configuration walks the steps in order.
-
-    Returns ``minm (P,)`` (-inf where the path fails), ``lim (P,)`` 0-based (-1 none),
-    ``fail (P,)`` codes, and when ``keep`` the joint path ``(P, S, 6)`` (NaN after a failure),
-    per-step margins ``(P, S)`` and limiting joints ``(P, S)``.
-    """
-    robot = rc.robot
-    P, S = p0.shape[0], len(idx)
-    lo, hi = robot.lower, robot.upper
-    fail = np.zeros(P, dtype=int)
-    Q = np.full((P, S, 6), np.nan)
-    Q[:, 0] = q0
-    valid = np.zeros((P, S), dtype=bool)
-    valid[:, 0] = True
-    if S > 1 and P:
-        ks = np.asarray(idx[1:])
-        T = np.zeros((P, S - 1, 4, 4))
-        T[:, :, :3, :3] = (sched.R[ks] @ sched.R0)[None]
-        T[:, :, :3, 3] = p0[:, None, :] + sched.d[ks][None]
-        T[:, :, 3, 3] = 1.0
-        qs, ok = _ik.ik_base(robot.kin, robot.opw, T.reshape(-1, 4, 4))
-        rows = np.arange(P * (S - 1))
-        cb = np.repeat(code, S - 1)
-        qb = qs[rows, cb].reshape(P, S - 1, 6)
-        okb = ok[rows, cb].reshape(P, S - 1)
-        prev = q0.copy()
-        alive = np.ones(P, dtype=bool)
-        kprev = 0
-        for c in range(1, S):
-            cand = qb[:, c - 1, :, None] + _TURNS[None, None, :]
-            inside = (cand >= lo[None, :, None] - 1e-9) & (cand <= hi[None, :, None] + 1e-9)
-            dist = np.where(inside, np.abs(cand - prev[:, :, None]), np.inf)
-            t = np.argmin(dist, axis=2)
-            dmin = np.take_along_axis(dist, t[..., None], axis=2)[..., 0]
-            q = np.take_along_axis(cand, t[..., None], axis=2)[..., 0]
-            bad_ik = ~okb[:, c - 1] | ~np.all(np.isfinite(dmin), axis=1)
-            jump = ~bad_ik & (np.max(np.where(np.isfinite(dmin), dmin, 0.0), axis=1) > max_joint_step * (idx[c] - kprev))
-            fail = np.where(alive & bad_ik, FAIL_IK, np.where(alive & jump, FAIL_JUMP, fail))
-            alive &= ~(bad_ik | jump)
-            q = np.clip(q, lo, hi)
-            prev = np.where(alive[:, None], q, prev)
-            Q[alive, c] = q[alive]
-            valid[:, c] = alive
-            kprev = idx[c]
-    M = np.full((P, S), np.inf)
-    L = np.full((P, S), -1)
-    if valid.any():
-        m, j, _ = robot.wrench_margin(Q[valid], sched.w, check=False)
-        M[valid], L[valid] = m, j
-    a = np.argmin(M, axis=1)
-    minm = np.where(fail > 0, -np.inf, M[np.arange(P), a])
-    lim = L[np.arange(P), a]
-    if not keep:
-        return minm, lim, fail, None, None, None
-    return minm, lim, fail, Q, np.where(valid, M, 0.0), L
 
 
 # --------------------------------------------------------------------------- search
@@ -489,16 +132,7 @@ class _Search:
         return collision_filter(rc.robot, self.cell, rc.name)
 
     def field_points(self, spacing: float) -> np.ndarray:
-        fld = self.cell.field
-        if self.snap:
-            nx, ny = fld.slot_counts
-            xs = fld.slot_offset[0] + np.arange(nx) * fld.slot_pitch[0]
-            ys = fld.slot_offset[1] + np.arange(ny) * fld.slot_pitch[1]
-        else:
-            xs = np.arange(spacing / 2, fld.length, spacing)
-            ys = np.arange(spacing / 2, fld.width, spacing)
-        X, Y = np.meshgrid(xs, ys)
-        return np.column_stack([X.ravel(), Y.ravel()])
+        return slot_crossings(self.cell.field) if self.snap else grid_points(self.cell.field, spacing)
 
     def starts(self, ri: int, xy: np.ndarray, z: float, sched: Schedule, codes=None) -> _Pool:
         """IK + exact start margin for cell points ``xy`` at base height ``z``."""
@@ -680,11 +314,7 @@ class _Search:
         )
 
     def heights(self) -> list[float]:
-        lo, hi = self.motion.z_interval
-        if hi <= lo:
-            return [lo]
-        n = max(1, math.ceil((hi - lo) / 0.05 - 1e-9))
-        return [float(z) for z in np.linspace(lo, hi, n + 1)]
+        return heights(self.motion)
 
     def run(self, sched: Schedule, zs: list[float], top_k: int, fm=None, limit: int | None = None, refine: bool = True) -> list[Candidate]:
         """Screen, refine, verify: the top candidates of one set-up, ranked (feasible or not)."""
@@ -827,67 +457,6 @@ def _abcdesc(motion) -> str:
 
 
 # --------------------------------------------------------------------------- public API
-
-
-def _check_pos(name: str, v, gt0: bool = True) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f) or (gt0 and not f > 0):
-        raise InputError(f"{name} must be a finite number > 0, got {v!r}")
-    return f
-
-
-def _check_path_options(top_k, step, safety, angle_step_deg, max_joint_step_deg, margin) -> tuple:
-    """The path-check options every placement shares, checked: ``top_k`` an integer >= 1, the
-    steps and the safety finite and > 0, ``step`` at most 0.05 m, the clearance ``margin``
-    finite and >= 0. Returns ``(top_k, step [m], safety, angle_step [rad], max_joint_step
-    [rad], margin [m])``."""
-    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
-        raise InputError(f"top_k must be an integer >= 1, got {top_k!r}")
-    step = _check_pos("step [m]", step)
-    if step > 0.05:
-        raise InputError(f"step must be <= 0.05 m (a path check at coarser steps proves nothing), got {step:g}")
-    safety = _check_pos("safety", safety)
-    astep = math.radians(_check_pos("angle_step_deg", angle_step_deg))
-    mjs = math.radians(_check_pos("max_joint_step_deg", max_joint_step_deg))
-    try:
-        margin = float(margin)
-    except (TypeError, ValueError):
-        raise InputError(f"margin [m] must be a number, got {margin!r}") from None
-    if not (math.isfinite(margin) and margin >= 0):
-        raise InputError(f"margin [m] must be a finite number >= 0, got {margin!r}")
-    return int(top_k), step, safety, astep, mjs, margin
-
-
-def _robot_ctx(cell, robots) -> list[_RobotCtx]:
-    names = list(cell.robot_names) if robots is None else ([robots] if isinstance(robots, str) else list(robots))
-    if not names:
-        raise InputError("robots must name at least one robot of the cell")
-    out = []
-    for n in names:
-        pl = cell.robot(n)
-        T = cell.T_cell_base(n)
-        if not np.allclose(T[:3, 2], [0, 0, 1], atol=1e-9):
-            raise InputError(f"robot {n}: placement needs a robot whose base z axis is the cell's z axis (floor-mounted)")
-        out.append(_RobotCtx(n, _cached_robot(pl), T))
-    return out
-
-
-_ROBOT_CACHE: dict = {}
-
-
-def _cached_robot(pl):
-    from ..models.robot import robot_for_placement
-
-    key = (pl.name, pl.model, pl.tool, pl.tool_link, pl.home_q)
-    r = _ROBOT_CACHE.get(key)
-    if r is None:
-        r = robot_for_placement(pl)
-        _ = r.opw  # derive + verify the IK once
-        _ROBOT_CACHE[key] = r
-    return r
 
 
 def _open_map(force_map, rctx):
@@ -1119,52 +688,3 @@ def evaluate_start(cell, motion, robot: str, xyz_base, step: float = 0.001, safe
     n = len(codes)
     pool = _Pool(np.zeros(n, int), np.tile(p, (n, 1)), codes, qs[0, codes], np.zeros(n), np.zeros(n), np.zeros(n, int), np.zeros(n, int), np.zeros(n))
     return search.rank_candidates(search.finalize(pool, list(range(n)), sched))
-
-
-
-def format_report(res: PlacementResult, cell=None) -> str:
-    """A readable table of a :class:`PlacementResult` (what ``casp place`` prints)."""
-    lines = [f"motion {res.motion}: {res.message}"]
-
-    def row(rank, c: Candidate) -> str:
-        x, y, z = c.T_base_start[:3, 3]
-        fx, fy = c.fixture_point
-        lj = "-" if c.limiting_joint is None else f"A{c.limiting_joint}"
-        return (
-            f"  {rank:>4} {c.robot:10} ({x:7.3f}, {y:7.3f}, {z:6.3f})   ({fx:6.3f}, {fy:6.3f})  "
-            f"{c.branch:16} {c.min_margin:7.3f} {lj:>5}"
-        )
-
-    head = f"  {'rank':>4} {'robot':10} {'start xyz [m, base frame]':27} {'fixture (x, y) [m]':18} {'branch':16} {'margin':>7} {'limit':>5}"
-    if res.best is not None:
-        b = res.best
-        abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in b.abc_deg)
-        lines.append(f"  start orientation A, B, C = {abc} deg; q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in b.q_start) + "] deg")
-        lines.append(f"  path: {len(b.path)} steps ({res.step * 1e3:g} mm / {res.angle_step_deg:g} deg apart), safety {res.safety:g}")
-        lines.append(head)
-        for i, c in enumerate([b] + list(res.alternatives)):
-            lines.append(row(i + 1, c))
-    else:
-        if res.closest is not None:
-            lines.append(head)
-            lines.append(row("best", res.closest))
-        if res.suggestions:
-            lines.append("suggestions (the motion file is unchanged; edit it to try one):")
-            for i, sg in enumerate(res.suggestions):
-                ok = "FEASIBLE" if sg.feasible and not sg.collision else ("carries the loads" if sg.feasible else "not feasible")
-                where = ""
-                if sg.candidate is not None and sg.strategy != "reduce_load":
-                    c = sg.candidate
-                    where = f"; {c.robot} at fixture ({c.fixture_point[0]:.3f}, {c.fixture_point[1]:.3f}) m, {c.branch}"
-                coll = (f"; but it collides, so not feasible: {sg.collision}" if sg.feasible else f"; it also collides: {sg.collision}") if sg.collision else ""
-                lines.append(f"  {i + 1}. [{sg.strategy}] {sg.change}: margin {sg.min_margin:.3f}, {ok}{where}{coll}")
-    cr = res.collision
-    if cr is None:
-        lines.append("  collisions not checked (--no-collision)")
-    else:
-        lines.append(f"  collisions (clearance {cr['margin_m']:g} m): {cr['rejected']} of {cr['checked']} checked placements rejected")
-        for r in cr["reasons"][:3]:
-            lines.append(f"    rejected {r['robot']} {r['branch']} at fixture ({r['fixture_point'][0]:.3f}, {r['fixture_point'][1]:.3f}) m: {r['reason']}")
-    st = res.stats
-    lines.append(f"  searched {st.get('start_configs', 0)} start configurations, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
-    return "\n".join(lines)

@@ -2,8 +2,8 @@
 
 Both robots grip one rigid yoke at two grip points; the specimen's upper end is clamped in the
 yoke at the *load point*; the lower end in the fixture on the field, straight below. The search
-reuses the one-robot placement's pieces (:mod:`casp_twin.placement.search`): the load schedule
-(:func:`~casp_twin.placement.search.make_schedule`, the required wrench raised to the termination
+reuses the one-robot placement's pieces (:mod:`casp_twin.placement.common`): the load schedule
+(:func:`~casp_twin.placement.common.make_schedule`, the required wrench raised to the termination
 values), the fixture footprint rule, the IK branch stepping of the path check and the
 singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorithm:
 
@@ -13,7 +13,7 @@ singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorith
    orientation the load frame's). For each robot, every IK branch at its grip point is walked
    along the whole load path (step default 1 mm / 0.5 deg): the same branch, the solution
    nearest the previous configuration, no joint step over ``max_joint_step`` (5 deg), inside
-   the joint limits (:func:`casp_twin.placement.search._path_check`).
+   the joint limits (:func:`casp_twin.placement.common._path_check`).
 3. Every pair of surviving branches (one per robot) gets the two-robot margin at every step:
    the split of the required wrench (:mod:`casp_twin.placement.split`; ``optimal``: an LP per step,
    or fixed fractions) and each robot's margin for its share; the smaller is the two-robot
@@ -28,7 +28,7 @@ singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorith
    path, and walked through the collision check (start and every step: each robot against the
    other at its configuration of that step, the field, the fixture, the specimen and itself;
    :class:`casp_twin.engines.collision.CollisionWorld`) until ``top_k`` collision-free ones are found.
-   The check is batched (:func:`path_collision_shared`: steps proven free are skipped, the
+   The check is batched (:func:`casp_twin.placement.world.path_collision_pair`: steps proven free are skipped, the
    others get the full check in order: the same answer).
 5. The same motion without its ``two_robot`` block goes through one-robot placement
    (:func:`casp_twin.placement.search.place`, no collision check, no fallbacks) so the answer can say
@@ -49,13 +49,30 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
 from ..models.setup import _WNAMES, ArmLoad, Body, Grip, RobotPart, SetupPlan, _fin
 from ..models.two_robot import G
 from ..outputs.files import md_escape
+from .common import (
+    _check_path_options,
+    _fixture_yaw,
+    _footprint_ok,
+    _robot_ctx,
+    _statics,
+    check_prefer,
+    fixture_points,
+    heights,
+    nearest_done,
+    nearest_key,
+    roles,
+)
+from .results import Answer
 from .split import RobotStatics, SplitBases, adjoint_to, fraction_split, optimal_split
 from .split import _block_rot as _blockrot
+from .text import format_shared  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
+from .world import _path_collision, path_collision_pair
+
+path_collision_shared = path_collision_pair  # the name of the two-robot check before it served every mode
 
 __all__ = ["RobotPart", "SharedCandidate", "SharedResult", "format_shared", "path_collision_shared", "place_shared", "shared_world"]
 
@@ -122,7 +139,7 @@ class SharedCandidate:
 
 
 @dataclass
-class SharedResult:
+class SharedResult(Answer):
     """The answer of :func:`place_shared`. ``single``: the one-robot placement of the same
     motion (``feasible``, ``min_margin``, ``message``), or None when not compared."""
 
@@ -141,6 +158,16 @@ class SharedResult:
     stats: dict = field(default_factory=dict)
     yoke: dict = field(default_factory=dict)
     required: tuple = ()  # (6,) the wrench both robots exert together at the load point, cell axes [N, N*m]
+
+    mode = "shared"  # the set-up (the protocol of casp_twin.placement.place)
+
+    def plan(self, cand, cell, motion):
+        """``cand`` as the common :class:`casp_twin.models.setup.SetupPlan` (:func:`to_placement`)."""
+        return to_placement(cand, cell, motion, self)
+
+    def format(self, cell=None) -> str:
+        """What ``casp place`` prints (:func:`format_shared`)."""
+        return format_shared(self, cell)
 
     def to_json(self, cell=None) -> dict:
         out: dict[str, Any] = {"motion": self.motion, "two_robot_mode": "shared", "feasible": self.feasible,
@@ -163,16 +190,6 @@ class SharedResult:
 
 
 # --------------------------------------------------------------------------- statics helpers
-
-
-def _statics(robot, Q: np.ndarray):
-    """J (N, 6, 6), holding torque g (N, 6) (counterbalance included, as Robot.wrench_margin)
-    and the singular mask (N,) at configurations ``Q`` (N, 6)."""
-    J = robot.jacobian(Q, check=False)
-    g = robot.gravity_torque(Q, counterbalance=True, check=False)
-    cond = _kin.condition_number(J, robot.char_length)
-    sing = ~(cond <= robot.cond_max)
-    return J, g, sing, cond
 
 
 def _upper_bound(robot, J, g, R_cb, p_tcp, p_load, w):
@@ -203,7 +220,7 @@ class _Problem:
     """The motion in the cell frame and per robot, independent of the load point."""
 
     def __init__(self, cell, motion, rctx, step, astep):
-        from .search import make_schedule
+        from .common import make_schedule
 
         spec = motion.two_robot
         self.cell, self.motion, self.rctx, self.spec = cell, motion, rctx, spec
@@ -223,7 +240,7 @@ class _Problem:
         self.bases = SplitBases()  # the split LP's optimal bases, shared by every step and pair
         # per robot: the schedule of its grip point in its own base frame
         self.scheds = []
-        from .search import Schedule
+        from .common import Schedule
 
         for i, rc in enumerate(rctx):
             Rb = rc.T_cell_base[:3, :3]
@@ -248,7 +265,7 @@ def _robot_paths(prob: _Problem, i: int, P: np.ndarray, mjs: float, idx: np.ndar
     ``(n, code, Q, p0, q0)`` of every branch that stays on one branch inside the limits: load
     point index (M,), branch code (M,), joint path (M, len(idx), 6), start TCP in the base
     frame (M, 3) and start configuration (M, 6)."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     rc = prob.rctx[i]
     Tb = np.linalg.inv(rc.T_cell_base)
@@ -267,7 +284,7 @@ def _robot_paths(prob: _Problem, i: int, P: np.ndarray, mjs: float, idx: np.ndar
 
 def _full_path(prob: _Problem, i: int, p0, code, q0, mjs: float):
     """One branch path of robot i at every step (S, 6), or None when it fails there."""
-    from .search import FAIL_NONE, _path_check
+    from .common import FAIL_NONE, _path_check
 
     _m, _j, fail, Q, _M, _L = _path_check(prob.rctx[i], p0[None], np.array([code]), q0[None], prob.scheds[i],
                                           np.arange(prob.S), mjs, keep=True)
@@ -291,6 +308,7 @@ def _split_at(prob: _Problem, stat, P_load, p1, p2, fraction, solver_rows=()):
 def place_shared(
     cell,
     motion,
+    robots=None,
     *,
     top_k: int = 3,
     step: float = 0.001,
@@ -302,6 +320,8 @@ def place_shared(
     compare_single: bool = True,
     fallbacks: bool = True,
     max_screen: int = 400,
+    prefer_xy=None,
+    snap: bool = True,
 ) -> SharedResult:
     """Place a two-robot motion of mode ``shared`` (module doc); ranked, top ``top_k``.
 
@@ -315,32 +335,35 @@ def place_shared(
             [m]; compare_single: also run one-robot placement of the same motion;
             fallbacks: when nothing is feasible, try the optimal split (for a fixed one) and a
             1.5x / 0.6x yoke span (for ``span_m``), at steps of at least 5 mm, as suggestions.
+        robots: the robots taking the roles robot_1 and robot_2
+            (:func:`casp_twin.placement.common.roles`; default: the cell's first two).
+        prefer_xy: rank by the fixture's distance to this point (x, y) [m, cell frame],
+            feasible first (:func:`casp_twin.placement.common.nearest_key`), instead of by margin.
+        snap: the fixture at slot crossings only; False: also on a 10 cm grid over the field
+            (:func:`casp_twin.placement.common.fixture_points`).
     """
-    from .search import _check_path_options, _fixture_yaw, _footprint_ok, _robot_ctx
 
     t0 = time.perf_counter()
     spec = getattr(motion, "two_robot", None)
     if spec is None:
         raise InputError(f"{motion.source or motion.name}: has no two_robot block; use casp_twin.placement.search.place for one robot")
     top_k, step, safety, astep, mjs, margin = _check_path_options(top_k, step, safety, angle_step_deg, max_joint_step_deg, margin)
-    names = list(cell.robot_names)
-    if len(names) < 2:
-        raise InputError(f"two_robot mode shared needs a cell with two robots, {cell.name if hasattr(cell, 'name') else 'the cell'} has {len(names)}")
-    rctx = _robot_ctx(cell, names[:2])
+    prefer_xy = check_prefer(prefer_xy)
+    if len(cell.robot_names) < 2:
+        raise InputError(f"two_robot mode shared needs a cell with two robots, {cell.name if hasattr(cell, 'name') else 'the cell'} has {len(cell.robot_names)}")
+    rctx = _robot_ctx(cell, roles(cell, robots, "shared"))
     prob = _Problem(cell, motion, rctx, step, astep)
     stats: dict = {"path_steps": prob.S}
     fraction = spec.fraction
 
-    # 1. load points: slot crossings at the start height(s), footprint inside the field
+    # 1. load points: slot crossings (and a grid without snap) at the start height(s),
+    # footprint inside the field
     fld = cell.field
-    nx, ny = fld.slot_counts
-    X, Y = np.meshgrid(fld.slot_offset[0] + np.arange(nx) * fld.slot_pitch[0], fld.slot_offset[1] + np.arange(ny) * fld.slot_pitch[1])
-    xy = np.column_stack([X.ravel(), Y.ravel()])
+    xy = fixture_points(fld, snap)
     yaw = _fixture_yaw(rctx[0].T_cell_base, prob.sched.R0)
     fp = motion.fixture.footprint
     xy = xy[_footprint_ok(fld, xy, (fp[0] / 2, fp[1] / 2), yaw)]
-    lo, hi = motion.z_interval
-    zs = [lo] if hi <= lo else list(np.linspace(lo, hi, max(1, math.ceil((hi - lo) / 0.05 - 1e-9)) + 1))
+    zs = heights(motion)
     z0 = float(rctx[0].T_cell_base[2, 3])
     P = np.vstack([np.column_stack([xy, np.full(len(xy), z + z0)]) for z in zs])
     P = P[P[:, 2] - fld.surface_z >= motion.fixture.height - 1e-9]  # the load point above the fixture
@@ -386,6 +409,10 @@ def place_shared(
     ub = np.where(st[0][2] | st[1][2], 0.0, ub).reshape(len(pairs), len(kc)).min(axis=1)
     order = np.argsort(-ub, kind="stable")
     n_keep = 2 * top_k + 2
+    if prefer_xy is not None:  # nearest first among the pairs that may carry the load, then the others
+        near = np.array([nearest_key(P[n], prefer_xy, 0.0)[0] for n in pairs[:, 0]])
+        order = np.lexsort((-ub, near, ub < safety))
+        n_keep = len(pairs)  # the bound on the margin does not bound the distance: screen in this order
     screened = np.full(len(pairs), -np.inf)
     done = 0
     ahead: dict = {}  # pair -> its screened margin, computed in chunks of the order (one batched split each)
@@ -408,6 +435,8 @@ def place_shared(
     pn = P[pairs[:, 0]]
     order = np.lexsort((paths[1][1][pairs[:, 2]], paths[0][1][pairs[:, 1]], np.round(pn[:, 1], 6), np.round(pn[:, 0], 6),
                         -np.round(np.where(np.isfinite(screened), screened, -1e300), 6)))
+    if prefer_xy is not None:
+        order = order[np.lexsort((near[order], screened[order] < safety))]  # stable: nearest first, then as above
     order = [int(j) for j in order if np.isfinite(screened[j])][:_MAX_WALK]
     cands: list[SharedCandidate] = []
     coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
@@ -417,7 +446,13 @@ def place_shared(
     stats["fine_path_failed"] = 0
     for j in order:
         good = sorted((c for c in cands if c.feasible), key=lambda c: -c.min_margin)
-        if len(good) >= top_k and good[top_k - 1].min_margin >= screened[j] * (1 - 1e-9):  # none left can beat them
+        if prefer_xy is not None:
+            if nearest_done([nearest_key(c.fixture_point, prefer_xy, c.min_margin) for c in good], top_k,
+                            nearest_key(P[pairs[j][0]], prefer_xy, screened[j])):
+                break
+            if good and screened[j] < safety:
+                break  # none left can carry the load
+        elif len(good) >= top_k and good[top_k - 1].min_margin >= screened[j] * (1 - 1e-9):  # none left can beat them
             break
         n, a, b = (int(v) for v in pairs[j])
         Qs = []
@@ -431,7 +466,7 @@ def place_shared(
         codes = (int(paths[0][1][a]), int(paths[1][1][b]))
         if collision and screened[j] >= safety:  # only placements that may carry the load
             if robots_cc is None:
-                from .search import _cached_robot
+                from .common import _cached_robot
 
                 robots_cc = {pl.name: _cached_robot(pl) for pl in cell.robots}
             fxy = (float(P[n][0]), float(P[n][1]))
@@ -452,12 +487,13 @@ def place_shared(
     stats["verified"] = len(cands)
     stats["split_lp_solved"] = prob.bases.solved  # steps given to linprog (optimal split)
     stats["split_certified"] = prob.bases.verified  # steps answered by a certified basis
-    cands.sort(key=_rank_key)
+    rank = _rank_key if prefer_xy is None else (lambda c: (nearest_key(c.fixture_point, prefer_xy, c.min_margin), _rank_key(c)))
+    cands.sort(key=rank)
     feas = [c for c in cands if c.feasible][:top_k]
     if not feas and first_hit is not None:  # the best colliding one, checked at every step, for the report
         n, codes, Qs, reason = first_hit
         c = _fine(prob, P[n], codes, Qs, yaw, fraction, safety)
-        cands = sorted(cands + [replace(c, feasible=False, collision=reason)], key=_rank_key)
+        cands = sorted(cands + [replace(c, feasible=False, collision=reason)], key=rank)
     res = SharedResult(motion.name, bool(feas), feas[0] if feas else None, feas[1:top_k], safety, step, _split_text(spec),
                        collision=coll, stats=stats, yoke=spec.to_json(), required=tuple(float(v) for v in prob.w))
     if not feas:
@@ -484,7 +520,8 @@ def place_shared(
         res.message = "infeasible: no pair of branches found"
     if not res.feasible and fallbacks:
         t1 = time.perf_counter()
-        res.suggestions = _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg) + res.suggestions
+        res.suggestions = _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg,
+                                   [rc.name for rc in rctx]) + res.suggestions
         stats["fallbacks_s"] = time.perf_counter() - t1
     return _finish(res, cell, motion, prob, compare_single, step, safety, t0)
 
@@ -534,7 +571,7 @@ def _hit_text(hit: dict, margin: float) -> str:
     return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
 
 
-def _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg) -> list[dict]:
+def _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg, robots=None) -> list[dict]:
     """Other yoke set-ups of the same motion, each placed at steps of at least 5 mm."""
     trials = []
     if spec.split != "optimal":
@@ -547,7 +584,7 @@ def _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg
     st = max(step, 0.005)
     out = []
     for text, sp in trials:
-        r = place_shared(cell, replace(motion, two_robot=sp), top_k=1, step=st, safety=safety, angle_step_deg=angle_step_deg,
+        r = place_shared(cell, replace(motion, two_robot=sp), robots, top_k=1, step=st, safety=safety, angle_step_deg=angle_step_deg,
                          max_joint_step_deg=max_joint_step_deg, collision=collision, margin=margin, compare_single=False, fallbacks=False)
         c = r.best or r.closest
         out.append({"change": text, "min_margin": None if c is None else c.min_margin, "feasible": bool(r.feasible), "step": st,
@@ -589,7 +626,7 @@ def shared_world(cell, robots: dict, motion, fixture_point, fixture_yaw: float, 
     specimen's upper end there). Nothing is allowed: the robots grip the yoke, not the
     specimen. The yoke itself is not in the world. ``allowed``: name pairs never checked
     (:meth:`casp_twin.engines.collision.CollisionWorld.from_cell`; the robots' pair for the batched
-    check of :func:`path_collision_shared`)."""
+    check of :func:`casp_twin.placement.world.path_collision_pair`)."""
     from ..engines.collision import CollisionWorld
     from .world import SPECIMEN_DIAMETER
 
@@ -602,219 +639,6 @@ def shared_world(cell, robots: dict, motion, fixture_point, fixture_yaw: float, 
     p_bot = np.array([fx, fy, f.surface_z + h])
     specimen = (p_bot, np.asarray(load_point, dtype=float), diam / 2)
     return CollisionWorld.from_cell(cell, robots, fixtures=[fixture], specimens=[specimen], margin=margin, allowed=allowed)
-
-
-def path_collision_shared(world, paths, env_world=None, batched: bool = True) -> dict | None:
-    """``paths``: ``[(robot name, Q (S, 6)), (robot name, Q (S, 6))]``. None when both robots
-    keep the world's margin at every step (start included), each checked with the other at its
-    configuration of the same step; else the first violation ``{"step", "robot", "pairs",
-    "closest", "distance_m"}`` (-1: overlapping).
-
-    ``env_world``: the same world with the two robots' pair allowed (:func:`shared_world`
-    with ``allowed=[(a, b)]``); with it, the steps proven free are skipped: each robot
-    against itself and everything but the other robot for all steps in one batched pass
-    (:meth:`~casp_twin.engines.collision.CollisionWorld.valid_many`, the same verdicts as
-    ``is_valid``), and the two robots against each other where the bounding spheres of every
-    pair of their shapes that is not allowed are at least the margin apart (a sphere bounds
-    its shape, so such pairs are farther apart than the margin). A step's verdict is the AND
-    over its pairs, so a step passing both is valid in the full check; every other step gets
-    the full check of ``world`` below, in order, so the answer (None or the first violation)
-    is the one of the full check at every step. Without ``env_world`` the batched pass runs in
-    ``world`` itself with the robots' pair allowed for that pass (its allowed list restored
-    after). ``batched`` False: the full check at every step (the reference)."""
-    if not batched:
-        return _path_collision(lambda: world, paths, None)
-    if env_world is not None and env_world.margin != world.margin:
-        env_world = None  # not the same world: the pass in world itself
-    return _path_collision(lambda: world, paths, env_world if env_world is not None else _SAME)
-
-
-_SAME = object()  # _path_collision: the batched pass in the full world itself
-
-
-def _path_collision(make_world, paths, env_world=None) -> dict | None:
-    """:func:`path_collision_shared`; the full world built by ``make_world()`` only when a
-    step needs the full check. When the bounding spheres do not prove the start free between
-    the robots, or the batched pass runs in the full world itself, the start gets the full
-    check first (a placement rejected there, the common case, then costs one check, as
-    without the batch)."""
-    (na, Qa), (nb, Qb) = paths
-    world = None
-    todo = range(len(Qa))
-    if env_world is _SAME and len(Qa) <= 2:
-        env_world = None  # nothing to batch
-    if env_world is not None:
-        same = env_world is _SAME
-        if same:
-            world = env_world = make_world()
-        m = env_world.margin
-        gap = _robot_pair_gap(env_world, na, Qa, nb, Qb, allowed=same)
-        done = 0
-        if len(Qa) and (same or not gap[0] >= m):  # (the world at hand: its start first, always)
-            world = make_world() if world is None else world
-            hit = _full_step(world, na, Qa[0], nb, Qb[0], 0)
-            if hit is not None:
-                return hit
-            done = 1
-        # the full check moves robot nb with set_q (limits checked): a step with nb out of its
-        # limits goes to the full check, which raises there as before
-        free = _q_in_limits(env_world, nb, Qb)
-        free &= _env_valid(env_world, na, Qa, nb, Qb, m, same)
-        free &= gap >= m
-        free[:done] = True
-        todo = np.flatnonzero(~free)
-        if len(todo) == 0:
-            return None
-    world = make_world() if world is None else world
-    for k in todo:
-        hit = _full_step(world, na, Qa[k], nb, Qb[k], int(k))
-        if hit is not None:
-            return hit
-    return None
-
-
-def _full_step(world, na: str, qa, nb: str, qb, k: int) -> dict | None:
-    """The full check of one step ``k``: robot nb moved to ``qb``, then each robot checked with
-    the other where it is (robot na at ``qa``); the first violation or None."""
-    world.set_q(nb, qb)
-    for name, q in ((na, qa), (nb, qb)):
-        if world.is_valid(name, q):
-            continue
-        rep = world.check(name, q)
-        if rep.ok:
-            continue
-        return {"step": k, "robot": name, "pairs": [list(p) for p in rep.pairs],
-                "closest": list(rep.closest) if rep.closest else None, "distance_m": float(rep.min_distance)}
-    return None
-
-
-def _env_valid(world, na: str, Qa, nb: str, Qb, m: float, same: bool) -> np.ndarray:
-    """(S,) each robot valid against itself and everything but the other robot (valid_many),
-    in a world whose robots' pair is allowed, or (``same``) in ``world`` with that pair
-    allowed for this pass and its allowed list restored after; all False (no proof) when the
-    world's layout is not the one this reads."""
-    if not same:
-        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
-    try:
-        saved = set(world._allowed_links)
-        restore = world._rebuild_allow
-    except AttributeError:
-        return np.zeros(len(Qa), dtype=bool)
-    try:
-        world.allow(na, nb)
-        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
-    finally:
-        world._allowed_links = saved
-        restore()
-
-
-def _q_in_limits(world, name: str, Q: np.ndarray) -> np.ndarray:
-    """(S,) True where ``Q[k]`` is finite and inside robot ``name``'s joint limits (the test of
-    :meth:`casp_twin.models.robot.Robot.check_q`); False everywhere when the world's layout is not the
-    one this reads."""
-    try:
-        r = world._robots[name].robot
-        Q = np.asarray(Q, dtype=float)
-        with np.errstate(invalid="ignore"):
-            return np.all(np.isfinite(Q), axis=1) & np.all((Q >= r.lower - 1e-9) & (Q <= r.upper + 1e-9), axis=1)
-    except (AttributeError, KeyError, TypeError, ValueError):
-        return np.zeros(len(Q), dtype=bool)
-
-
-def _robot_pair_gap(world, na: str, Qa: np.ndarray, nb: str, Qb: np.ndarray, allowed: bool = True) -> np.ndarray:
-    """(S,) the smallest gap [m] between the bounding spheres of robot ``na``'s shapes at
-    ``Qa[k]`` and robot ``nb``'s at ``Qb[k]``, step by step: the pairs the world does not
-    allow (``allowed``), else every pair (a world in which the two robots' pair is allowed, as
-    ``env_world``: the robot models' own allowed pairs never span two robots); -inf (no proof:
-    the full check) if the world's layout is not the one this reads."""
-    try:
-        from ..kernels.collision_bounds import shape_poses
-
-        if allowed and world._dirty:
-            world._rebuild_allow()
-        ents = [world._robots[na], world._robots[nb]]
-        cs, rs = [], []
-        for e, Q in zip(ents, (Qa, Qb), strict=True):
-            loc = np.array([world._shapes[i].sphere[0] for i in e.shapes], dtype=float)
-            rs.append(np.array([world._shapes[i].sphere[1] for i in e.shapes], dtype=float))
-            T = np.stack([shape_poses(np.ascontiguousarray(q, dtype=float), *e.pack0) for q in Q])  # (S, n, 3, 4)
-            cs.append(np.einsum("snij,nj->sni", T[..., :3], loc) + T[..., 3])
-        d = np.linalg.norm(cs[0][:, :, None] - cs[1][:, None], axis=-1) - rs[0][:, None] - rs[1][None]
-        if allowed:
-            d = np.where(world._allow[np.ix_(ents[0].shapes, ents[1].shapes)][None], np.inf, d)
-        return d.min(axis=(1, 2))
-    except (AttributeError, KeyError, TypeError, ValueError):
-        return np.full(len(Qa), -np.inf)
-
-
-# --------------------------------------------------------------------------- the report
-
-
-def _kn(w) -> str:
-    return (f"f = ({w[0] / 1e3:.2f}, {w[1] / 1e3:.2f}, {w[2] / 1e3:.2f}) kN, "
-            f"t = ({w[3] / 1e3:.2f}, {w[4] / 1e3:.2f}, {w[5] / 1e3:.2f}) kN*m")
-
-
-def format_shared(res: SharedResult, cell=None) -> str:
-    """What ``casp place`` prints for a shared two-robot motion."""
-    from ..models.cell import slot_coordinates
-    from ..models.poses import matrix_to_abc
-
-    lines = [f"motion {res.motion} (two robots, shared through a yoke; split {res.split}): {res.message}"]
-    if len(res.required):
-        ym = res.yoke.get("yoke_mass_kg") or 0.0
-        lines.append(f"  required at the load point (both robots together, cell axes): {_kn(res.required)}"
-                     + (f" (termination values and the yoke's {ym:g} kg included)" if ym else " (termination values included)"))
-    c = res.best or res.closest
-    if c is not None:
-        lp = c.load_point
-        fx, fy = c.fixture_point
-        slot = ""
-        if cell is not None:
-            sl = slot_coordinates(cell, c.fixture_point)
-            slot = f", slot crossing ({sl['index'][0]:g}, {sl['index'][1]:g})" if sl["on_grid"] else f", slot index ({sl['index'][0]:.2f}, {sl['index'][1]:.2f})"
-        lines.append(f"  {'best' if res.best is not None else 'closest (infeasible)'}: load point ({lp[0]:.3f}, {lp[1]:.3f}, {lp[2]:.3f}) m (cell frame); "
-                     f"fixture ({fx:.3f}, {fy:.3f}) m{slot}, yaw {math.degrees(c.fixture_yaw):.1f} deg")
-        lines.append(f"  path: {len(c.margin)} steps ({res.step * 1e3:g} mm apart), safety {res.safety:g}; "
-                     f"two-robot margin min {c.min_margin:.3f} at step {c.min_step}, start {c.margin[0]:.3f}, end {c.margin[-1]:.3f}")
-        for p in c.parts:
-            x, y, z = p.T_base_start[:3, 3]
-            xc, yc, zc = p.T_cell_start[:3, 3]
-            abc = ", ".join(f"{round(v, 3) + 0.0:g}" for v in matrix_to_abc(p.T_base_start[:3, :3]))
-            k = int(np.argmin(p.margins))
-            lj = f"A{int(p.limiting[k])}" if p.limiting[k] > 0 else "-"
-            lines.append(f"  {p.robot}: branch {p.branch}; start TCP ({x:.3f}, {y:.3f}, {z:.3f}) m base frame, ({xc:.3f}, {yc:.3f}, {zc:.3f}) m cell frame, A, B, C = {abc} deg")
-            lines.append("    q_start = [" + ", ".join(f"{math.degrees(v):.2f}" for v in p.Q[0]) + "] deg")
-            lines.append(f"    margin for its share: min {p.margins[k]:.3f} ({lj}) at step {k}, start {p.margins[0]:.3f}, end {p.margins[-1]:.3f}")
-            lines.append(f"    its wrench at its TCP at the start (cell axes): {_kn(p.w_cell[0])}")
-        S = len(c.margin)
-        ks = sorted(set(np.round(np.linspace(0, S - 1, min(S, 6))).astype(int).tolist()) | {c.min_step})
-        lines.append("  margins along the path (step: " + ", ".join(p.robot for p in c.parts) + ", two-robot):")
-        lines.append("    " + "; ".join(f"{k}: {c.parts[0].margins[k]:.3f}, {c.parts[1].margins[k]:.3f}, {c.margin[k]:.3f}" for k in ks))
-        if np.isfinite(c.fraction[0]):
-            lines.append(f"  fixed split: robot_1 carries {c.fraction[0]:.3f} of the load, robot_2 {1 - c.fraction[0]:.3f} "
-                         "(shares of the load moved to the share-weighted centre of the grips)")
-    if res.single is not None:
-        s = res.single
-        lines.append(f"  one robot alone (same motion, no yoke): {'feasible' if s['feasible'] else 'infeasible'}, best margin {s['min_margin'] if s['min_margin'] is not None else 0:.3f} (collisions not checked)")
-    if res.collision is None:
-        lines.append("  collisions not checked (--no-collision)" if res.best is not None or res.closest is not None else "")
-    else:
-        cr = res.collision
-        lines.append(f"  collisions (clearance {cr['margin_m']:g} m, both robots at every step): {cr['rejected']} of {cr['checked']} checked placements rejected")
-        for r in cr["reasons"][:3]:
-            lines.append(f"    rejected fixture ({r['fixture_point'][0]:.3f}, {r['fixture_point'][1]:.3f}) m, {' + '.join(r['branches'])}: {r['reason']}")
-    if res.suggestions:
-        lines.append("  suggestions (the motion file is unchanged; edit it to try one):")
-    for i, sg in enumerate(res.suggestions):
-        m = "no placement" if sg["min_margin"] is None else f"margin {sg['min_margin']:.3f}"
-        ok = "FEASIBLE" if sg["feasible"] else "not feasible"
-        where = f" at fixture ({sg['fixture_point'][0]:.3f}, {sg['fixture_point'][1]:.3f}) m" if sg.get("fixture_point") else ""
-        lines.append(f"    {i + 1}. {sg['change']}: {m}, {ok}{where} (path checked at {1000 * sg['step']:g} mm steps)")
-    st = res.stats
-    lines.append(f"  searched {st.get('load_points', 0)} load points, {st.get('pairs', 0)} branch pairs, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
-    lines.append("  the yoke's body is not in this collision check (casp dryrun checks it, with its grip pins, and plans, times and exports both robots)")
-    return "\n".join(x for x in lines if x)
 
 
 #: ASSUMPTION: the yoke's top lies this far beyond the jaw's mouth along the tool axis, so the
@@ -861,8 +685,8 @@ def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     during the load; the specimen stands from the fixture top to the load point (the yoke's
     centre clamp holds its end there, at the grip height the statics assume)."""
     from ..engines.timing import LoadComponent, components_from_motion
-    from ..placement.search import _cached_robot
     from ..placement.world import SPECIMEN_DIAMETER, JawModel
+    from .common import _cached_robot
 
     names = [p.robot for p in cand.parts]
     robots = {pl.name: _cached_robot(pl) for pl in cell.robots}

@@ -177,7 +177,7 @@ def fixture_geometry(cell, robot, motion, cand) -> dict:
     [m, rad]), ``specimen`` (bottom (3,) on the fixture top, gripped end (3,), radius [m]),
     ``grip``: how far the gripped end lies behind the TCP along the tool axis [m], ``jaw``
     (:class:`JawModel` or None) and ``diameter`` [m]. ``cand``: a
-    :class:`casp_twin.placement.search.Candidate`; ``robot``: its Robot."""
+    :class:`casp_twin.placement.results.Candidate`; ``robot``: its Robot."""
     jaw = JawModel.from_robot(robot)
     f = cell.field
     fx, fy = cand.fixture_point
@@ -202,7 +202,7 @@ def fixture_geometry(cell, robot, motion, cand) -> dict:
 
 
 def fixture_world(cell, robots: dict, motion, cand, margin: float = 0.02, free: bool = False) -> FixtureWorld:
-    """The collision world of placement ``cand`` (a :class:`casp_twin.placement.search.Candidate`)
+    """The collision world of placement ``cand`` (a :class:`casp_twin.placement.results.Candidate`)
     of ``motion`` in ``cell``; ``robots``: placement name -> Robot (the cell's tools).
     ``free``: also build the world without the jaw-specimen allowance (approach, retreat)."""
     from ..engines.collision import CollisionWorld
@@ -315,7 +315,7 @@ def path_collision(fw: FixtureWorld, name: str, Q) -> dict | None:
 
 
 def to_setup_plan(cand, cell, motion, robots: dict):
-    """A one-robot placement (:class:`casp_twin.placement.search.Candidate` with its path) as
+    """A one-robot placement (:class:`casp_twin.placement.results.Candidate` with its path) as
     the :class:`casp_twin.models.setup.SetupPlan` of a set-up with one robot, the form every
     later stage takes for one robot or several: its part (branch, start pose, joint path,
     margin, limiting joint and required wrench per step), the bodies of the fixture world
@@ -384,3 +384,149 @@ def _frame_z(z) -> np.ndarray:
         x = np.cross(z, [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
     return np.column_stack([x, np.cross(z, x), z])
+
+
+# --------------------------------------------------------------------------- two robots along a path
+
+
+def path_collision_pair(world, paths, env_world=None, batched: bool = True) -> dict | None:
+    """``paths``: ``[(robot name, Q (S, 6)), (robot name, Q (S, 6))]``. None when both robots
+    keep the world's margin at every step (start included), each checked with the other at its
+    configuration of the same step; else the first violation ``{"step", "robot", "pairs",
+    "closest", "distance_m"}`` (-1: overlapping).
+
+    ``env_world``: the same world with the two robots' pair allowed (e.g. :func:`casp_twin.placement.shared.shared_world`
+    with ``allowed=[(a, b)]``); with it, the steps proven free are skipped: each robot
+    against itself and everything but the other robot for all steps in one batched pass
+    (:meth:`~casp_twin.engines.collision.CollisionWorld.valid_many`, the same verdicts as
+    ``is_valid``), and the two robots against each other where the bounding spheres of every
+    pair of their shapes that is not allowed are at least the margin apart (a sphere bounds
+    its shape, so such pairs are farther apart than the margin). A step's verdict is the AND
+    over its pairs, so a step passing both is valid in the full check; every other step gets
+    the full check of ``world`` below, in order, so the answer (None or the first violation)
+    is the one of the full check at every step. Without ``env_world`` the batched pass runs in
+    ``world`` itself with the robots' pair allowed for that pass (its allowed list restored
+    after). ``batched`` False: the full check at every step (the reference)."""
+    if not batched:
+        return _path_collision(lambda: world, paths, None)
+    if env_world is not None and env_world.margin != world.margin:
+        env_world = None  # not the same world: the pass in world itself
+    return _path_collision(lambda: world, paths, env_world if env_world is not None else _SAME)
+
+
+_SAME = object()  # _path_collision: the batched pass in the full world itself
+
+
+def _path_collision(make_world, paths, env_world=None) -> dict | None:
+    """:func:`path_collision_pair`; the full world built by ``make_world()`` only when a
+    step needs the full check. When the bounding spheres do not prove the start free between
+    the robots, or the batched pass runs in the full world itself, the start gets the full
+    check first (a placement rejected there, the common case, then costs one check, as
+    without the batch)."""
+    (na, Qa), (nb, Qb) = paths
+    world = None
+    todo = range(len(Qa))
+    if env_world is _SAME and len(Qa) <= 2:
+        env_world = None  # nothing to batch
+    if env_world is not None:
+        same = env_world is _SAME
+        if same:
+            world = env_world = make_world()
+        m = env_world.margin
+        gap = _robot_pair_gap(env_world, na, Qa, nb, Qb, allowed=same)
+        done = 0
+        if len(Qa) and (same or not gap[0] >= m):  # (the world at hand: its start first, always)
+            world = make_world() if world is None else world
+            hit = _full_step(world, na, Qa[0], nb, Qb[0], 0)
+            if hit is not None:
+                return hit
+            done = 1
+        # the full check moves robot nb with set_q (limits checked): a step with nb out of its
+        # limits goes to the full check, which raises there as before
+        free = _q_in_limits(env_world, nb, Qb)
+        free &= _env_valid(env_world, na, Qa, nb, Qb, m, same)
+        free &= gap >= m
+        free[:done] = True
+        todo = np.flatnonzero(~free)
+        if len(todo) == 0:
+            return None
+    world = make_world() if world is None else world
+    for k in todo:
+        hit = _full_step(world, na, Qa[k], nb, Qb[k], int(k))
+        if hit is not None:
+            return hit
+    return None
+
+
+def _full_step(world, na: str, qa, nb: str, qb, k: int) -> dict | None:
+    """The full check of one step ``k``: robot nb moved to ``qb``, then each robot checked with
+    the other where it is (robot na at ``qa``); the first violation or None."""
+    world.set_q(nb, qb)
+    for name, q in ((na, qa), (nb, qb)):
+        if world.is_valid(name, q):
+            continue
+        rep = world.check(name, q)
+        if rep.ok:
+            continue
+        return {"step": k, "robot": name, "pairs": [list(p) for p in rep.pairs],
+                "closest": list(rep.closest) if rep.closest else None, "distance_m": float(rep.min_distance)}
+    return None
+
+
+def _env_valid(world, na: str, Qa, nb: str, Qb, m: float, same: bool) -> np.ndarray:
+    """(S,) each robot valid against itself and everything but the other robot (valid_many),
+    in a world whose robots' pair is allowed, or (``same``) in ``world`` with that pair
+    allowed for this pass and its allowed list restored after; all False (no proof) when the
+    world's layout is not the one this reads."""
+    if not same:
+        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
+    try:
+        saved = set(world._allowed_links)
+        restore = world._rebuild_allow
+    except AttributeError:
+        return np.zeros(len(Qa), dtype=bool)
+    try:
+        world.allow(na, nb)
+        return world.valid_many(na, Qa, m) & world.valid_many(nb, Qb, m)
+    finally:
+        world._allowed_links = saved
+        restore()
+
+
+def _q_in_limits(world, name: str, Q: np.ndarray) -> np.ndarray:
+    """(S,) True where ``Q[k]`` is finite and inside robot ``name``'s joint limits (the test of
+    :meth:`casp_twin.models.robot.Robot.check_q`); False everywhere when the world's layout is not the
+    one this reads."""
+    try:
+        r = world._robots[name].robot
+        Q = np.asarray(Q, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.all(np.isfinite(Q), axis=1) & np.all((Q >= r.lower - 1e-9) & (Q <= r.upper + 1e-9), axis=1)
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return np.zeros(len(Q), dtype=bool)
+
+
+def _robot_pair_gap(world, na: str, Qa: np.ndarray, nb: str, Qb: np.ndarray, allowed: bool = True) -> np.ndarray:
+    """(S,) the smallest gap [m] between the bounding spheres of robot ``na``'s shapes at
+    ``Qa[k]`` and robot ``nb``'s at ``Qb[k]``, step by step: the pairs the world does not
+    allow (``allowed``), else every pair (a world in which the two robots' pair is allowed, as
+    ``env_world``: the robot models' own allowed pairs never span two robots); -inf (no proof:
+    the full check) if the world's layout is not the one this reads."""
+    try:
+        from ..kernels.collision_bounds import shape_poses
+
+        if allowed and world._dirty:
+            world._rebuild_allow()
+        ents = [world._robots[na], world._robots[nb]]
+        cs, rs = [], []
+        for e, Q in zip(ents, (Qa, Qb), strict=True):
+            loc = np.array([world._shapes[i].sphere[0] for i in e.shapes], dtype=float)
+            rs.append(np.array([world._shapes[i].sphere[1] for i in e.shapes], dtype=float))
+            T = np.stack([shape_poses(np.ascontiguousarray(q, dtype=float), *e.pack0) for q in Q])  # (S, n, 3, 4)
+            cs.append(np.einsum("snij,nj->sni", T[..., :3], loc) + T[..., 3])
+        d = np.linalg.norm(cs[0][:, :, None] - cs[1][:, None], axis=-1) - rs[0][:, None] - rs[1][None]
+        if allowed:
+            d = np.where(world._allow[np.ix_(ents[0].shapes, ents[1].shapes)][None], np.inf, d)
+        return d.min(axis=(1, 2))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return np.full(len(Qa), -np.inf)

@@ -1,0 +1,129 @@
+"""One placement entry for every set-up: :func:`place` of one robot, or of a motion's
+``two_robot`` block in any mode (``shared``, ``opposed``, ``independent``).
+
+What varies per set-up plugs in (:data:`SEARCHES`): how candidate load points or specimen
+positions are generated and how a step's margin is computed (one robot's wrench margin,
+:mod:`.search`; the shared split, :mod:`.shared`; the equal-and-opposite wrenches,
+:mod:`.opposed`; each robot's own load, :mod:`.independent`). What is common is written once
+in :mod:`.common` and :mod:`.world` and used by every search: the load schedule, the path walk
+on one IK branch, the options check, the roles of the robots, the fixture points with or
+without snapping, ranking by the preferred point, and the collision check of two robots along
+a path. Every answer keeps one protocol: ``mode``, ``feasible``, ``best``, ``alternatives``,
+``candidates`` (the feasible ones, best first), ``message``, ``suggestions``,
+``to_json(cell)``, ``format(cell)`` (what ``casp place`` prints) and
+``setup_plans(cell, motion)`` (each candidate as a :class:`casp_twin.models.setup.SetupPlan`).
+
+The options and what they mean for each set-up (docs/placement.md, docs/two-robot.md):
+
+- ``robots``: one robot, the robots the search may use; two robots, the robots taking the
+  roles robot_1 and robot_2 (:func:`casp_twin.placement.common.roles`).
+- ``prefer_xy``: rank by the distance of the fixture (one robot, shared, independent) or the
+  specimen's centre (opposed) to the point [m, cell frame], feasible first.
+- ``snap``: one robot, start points above slot crossings only (default off, ``casp place
+  --snap``); shared and independent, the fixture at slot crossings (default on; off: also a
+  10 cm grid). Opposed has nothing on the field, so it refuses ``snap=True``.
+- ``force_map``: one robot only; a two-robot set-up is refused (reason below).
+- ``top_k``, ``step``, ``safety``, ``angle_step_deg``, ``max_joint_step_deg``,
+  ``collision``, ``margin``, ``fallbacks``: the same meaning everywhere.
+"""
+
+from __future__ import annotations
+
+from ..errors import InputError
+
+__all__ = ["MODES", "place", "setup_mode"]
+
+MODES = ("single", "shared", "opposed", "independent")
+
+#: default ``top_k`` per set-up (``casp place --top`` passes its own)
+_TOP_K = {"single": 5, "shared": 3, "opposed": 3, "independent": 3}
+
+
+def setup_mode(motion) -> str:
+    """The set-up of ``motion``: ``single`` (one robot) or its ``two_robot`` block's mode."""
+    spec = getattr(motion, "two_robot", None)
+    if spec is None:
+        return "single"
+    mode = getattr(spec, "mode", None)
+    if mode not in MODES[1:]:
+        raise InputError(f"{motion.source or motion.name}: two_robot.mode must be one of {', '.join(MODES[1:])}, got {mode!r}")
+    return mode
+
+
+def place(
+    cell,
+    motion,
+    robots=None,
+    force_map=None,
+    top_k: int | None = None,
+    step: float = 0.001,
+    safety: float = 1.0,
+    *,
+    prefer_xy=None,
+    rank: str | None = None,
+    snap: bool | None = None,
+    fallbacks: bool = True,
+    collision: bool = True,
+    margin: float = 0.02,
+    angle_step_deg: float = 0.5,
+    max_joint_step_deg: float = 5.0,
+    **options,
+):
+    """Place ``motion`` in ``cell``: where to clamp the specimen and each robot's start, ranked.
+
+    Args:
+        cell: :class:`casp_twin.models.cell.Cell`. motion: :class:`casp_twin.models.motion.Motion`
+            (with or without a ``two_robot`` block).
+        robots: robot names (module doc). force_map: a prebuilt map (one robot only).
+        top_k: how many distinct placements (default 5 for one robot, 3 for two).
+        step: path step [m]; safety: the margin every robot needs at every step.
+        prefer_xy: (x, y) [m, cell frame] to rank by distance (module doc).
+        rank: one robot's ``'margin'`` or ``'nearest'`` (default: ``'nearest'`` when
+            ``prefer_xy`` is given).
+        snap: None (the set-up's default), True or False (module doc).
+        fallbacks, collision, margin [m], angle_step_deg, max_joint_step_deg: as in every
+            search. options: a search's own keywords (one robot: ``grid``, ``refine_step``,
+            ``max_screen``, ...; shared: ``compare_single``, ``max_screen``; independent:
+            ``rotations``, ``max_walk``).
+
+    Returns:
+        the set-up's answer (:class:`casp_twin.placement.results.PlacementResult`,
+        :class:`~casp_twin.placement.shared.SharedResult`,
+        :class:`~casp_twin.placement.opposed.OpposedResult`,
+        :class:`~casp_twin.placement.independent.IndependentResult`), all with the protocol of
+        the module doc.
+    """
+    mode = setup_mode(motion)
+    k = _TOP_K[mode] if top_k is None else top_k
+    common = dict(step=step, safety=safety, angle_step_deg=angle_step_deg, max_joint_step_deg=max_joint_step_deg,
+                  collision=collision, margin=margin, fallbacks=fallbacks)
+    if mode == "single":
+        from .search import place as place_single
+
+        rank = rank or ("nearest" if prefer_xy is not None else "margin")
+        return place_single(cell, motion, robots, force_map, k, snap=bool(snap), rank=rank, prefer_xy=prefer_xy, **common, **options)
+    what = f"two_robot mode {mode}"
+    if force_map is not None:
+        raise InputError(f"{what}: a force map screens one robot's start poses for the whole wrench at its TCP; in a two-robot "
+                         "set-up both robots' starts are fixed relative to each other and each carries its part of the load, so "
+                         "it is placed on demand (leave out --map)")
+    if rank == "nearest" and prefer_xy is None:
+        raise InputError("rank 'nearest' needs prefer_xy = (x, y) on the field [m, cell frame]")
+    if rank not in (None, "margin", "nearest"):
+        raise InputError(f"rank must be 'margin' or 'nearest', got {rank!r}")
+    prefer = None if rank == "margin" else prefer_xy
+    if mode == "opposed":
+        if snap:
+            raise InputError(f"{what}: the specimen hangs between the two grippers and nothing stands on the field, "
+                             "so there is no slot crossing to snap to (leave out --snap)")
+        from .opposed import place_opposed
+
+        return place_opposed(cell, motion, robots, top_k=k, prefer_xy=prefer, **common, **options)
+    snap = True if snap is None else bool(snap)
+    if mode == "shared":
+        from .shared import place_shared
+
+        return place_shared(cell, motion, robots, top_k=k, prefer_xy=prefer, snap=snap, **common, **options)
+    from .independent import place_independent
+
+    return place_independent(cell, motion, robots, top_k=k, prefer_xy=prefer, snap=snap, **common, **options)
