@@ -173,3 +173,39 @@ def test_dryrun_place_takes_the_options(cell):
     assert js["two_robot_mode"] == "independent" and js["fixture_point"][0] > 3.5  # on robot_2's side, toward (6, 2)
     T = np.asarray(cell.T_cell_base("robot_2")) @ plans[0].parts[0].T_base_start
     np.testing.assert_allclose(T, plans[0].parts[0].T_cell_start, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- the yoke in the collision check
+
+
+def test_yoke_moves_with_robot_1s_tcp(cell, shared):
+    """The carried bodies' motion (from the schedule: about the load point) is robot_1's TCP
+    motion by forward kinematics of its joint path, at every step."""
+    from casp_twin.placement.common import _cached_robot, _robot_ctx
+    from casp_twin.placement.shared import _Problem
+
+    m, res = shared
+    b = res.best
+    prob = _Problem(cell, m, _robot_ctx(cell, ["robot_1", "robot_2"]), STEP, math.radians(0.5))
+    P = np.asarray(b.load_point)
+    r1 = _cached_robot(cell.robot("robot_1"))
+    Tcb = np.asarray(cell.T_cell_base("robot_1"))
+    T0 = Tcb @ r1.fk(b.parts[0].Q[0])[0]
+    for k in range(prob.S):
+        M = np.eye(4)
+        M[:3, :3] = prob.Rc[k]
+        M[:3, 3] = P + prob.dc[k] - prob.Rc[k] @ P
+        np.testing.assert_allclose(M, Tcb @ r1.fk(b.parts[0].Q[k])[0] @ np.linalg.inv(T0), atol=1e-9)
+
+
+def test_yoke_that_reaches_into_the_jaws_is_rejected(cell, shared, monkeypatch):
+    """With the yoke's top 12 cm inside the jaws (pins' feet before the mouth) every placement
+    that carries the load collides with the yoke; at the file's geometry none does."""
+    import casp_twin.placement.shared as sh
+
+    m, ref = shared
+    assert ref.collision["checked"] > 0 and not any("yoke_0" in r["reason"] or "grip_" in r["reason"] for r in ref.collision["reasons"])
+    monkeypatch.setattr(sh, "PIN_CLEAR", -0.12)
+    res = place(cell, m, step=STEP, top_k=1, compare_single=False, fallbacks=False)
+    assert not res.feasible and res.collision["rejected"] == res.collision["checked"] > 0
+    assert "yoke_0 overlapping" in res.collision["reasons"][0]["reason"] and "yoke_0" in res.message

@@ -26,7 +26,8 @@ singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorith
    (:func:`casp_twin.placement.split.optimal_split`); the steps printed (start, minima) are solved.
 4. The best pairs are checked at every step, ranked by the smallest two-robot margin along the
    path, and walked through the collision check (start and every step: each robot against the
-   other at its configuration of that step, the field, the fixture, the specimen and itself;
+   other at its configuration of that step, the field, the fixture, the specimen, the yoke and
+   its grip pins where the load has carried them, and itself;
    :class:`casp_twin.engines.collision.CollisionWorld`) until ``top_k`` collision-free ones are found.
    The check is batched (:func:`casp_twin.placement.world.path_collision_pair`: steps proven free are skipped, the
    others get the full check in order: the same answer).
@@ -34,9 +35,11 @@ singularity rule of :meth:`casp_twin.models.robot.Robot.wrench_margin`. Algorith
    (:func:`casp_twin.placement.search.place`, no collision check, no fallbacks) so the answer can say
    whether one robot alone would carry it.
 
-Not modelled: the yoke's own body in the collision world (its weight is in the load when the
-motion gives ``yoke.mass_kg``), the approach of both robots (planning is not built for two
-robots yet).
+The collision check holds every body of the set-up: the fixture and the specimen
+(:func:`shared_world`), and the yoke with its grip pins (:func:`yoke_bodies`, the bodies the
+dry run's :func:`to_placement` builds), carried by robot_1's TCP step by step
+(:func:`casp_twin.placement.world.carried_collision`; each jaw may touch its own pin). Not modelled here: the approach of
+both robots (the dry run plans it).
 """
 
 from __future__ import annotations
@@ -70,7 +73,13 @@ from .results import Answer
 from .split import RobotStatics, SplitBases, adjoint_to, fraction_split, optimal_split
 from .split import _block_rot as _blockrot
 from .text import format_shared  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
-from .world import _path_collision, path_collision_pair
+from .world import (
+    SPECIMEN_DIAMETER,
+    _path_collision,
+    carried_collision,
+    carried_world,
+    path_collision_pair,
+)
 
 path_collision_shared = path_collision_pair  # the name of the two-robot check before it served every mode
 
@@ -473,6 +482,9 @@ def place_shared(
             env = shared_world(cell, robots_cc, motion, fxy, yaw, P[n], margin, allowed=[(rctx[0].name, rctx[1].name)])
             hit = _path_collision(lambda fxy=fxy, n=n, rcc=robots_cc: shared_world(cell, rcc, motion, fxy, yaw, P[n], margin),
                                   [(rctx[0].name, Qs[0]), (rctx[1].name, Qs[1])], env)
+            if hit is None or hit["step"] > 0:  # the yoke and its pins, carried by robot_1's TCP, up to that step
+                yk = _yoke_hit(prob, cell, robots_cc, motion, P[n], Qs, margin, None if hit is None else hit["step"])
+                hit = yk if yk is not None else hit
             coll["checked"] += 1
             if hit is not None:
                 reason = _hit_text(hit, margin)
@@ -524,6 +536,25 @@ def place_shared(
                                    [rc.name for rc in rctx]) + res.suggestions
         stats["fallbacks_s"] = time.perf_counter() - t1
     return _finish(res, cell, motion, prob, compare_single, step, safety, t0)
+
+
+def _yoke_hit(prob, cell, robots, motion, p_load, Qs, margin, upto):
+    """:func:`casp_twin.placement.world.carried_collision` of the yoke and its pins for load point ``p_load`` (3,)
+    [m, cell] and both joint paths ``Qs``: the carrier turns the set-up about the load point
+    (``Rc[k]``) and moves it by ``dc[k]`` (:class:`_Problem`), as robot_1's TCP does."""
+    names = [rc.name for rc in prob.rctx]
+    tcps = []
+    for i in range(2):
+        T = np.eye(4)
+        T[:3, :3] = prob.R0c
+        T[:3, 3] = prob.grip_cell(i, p_load[None])[0, 0]
+        tcps.append((names[i], T))
+    bodies, grips, _span = yoke_bodies(robots, motion, tcps)
+    M = np.tile(np.eye(4), (prob.S, 1, 1))
+    M[:, :3, :3] = prob.Rc
+    M[:, :3, 3] = p_load[None] + prob.dc - prob.Rc @ p_load
+    world = carried_world(cell, robots, names, bodies, grips, margin)
+    return carried_collision(world, bodies, [(names[0], Qs[0]), (names[1], Qs[1])], M, upto)
 
 
 def _fine(prob, p_load, codes, Qs, yaw, fraction, safety) -> SharedCandidate:
@@ -624,11 +655,10 @@ def shared_world(cell, robots: dict, motion, fixture_point, fixture_yaw: float, 
     the field at ``fixture_point`` (x, y) [m] turned by ``fixture_yaw`` [rad], and the specimen
     from the fixture top to ``load_point`` (3,) [m, cell] (ASSUMPTION: the yoke clamps the
     specimen's upper end there). Nothing is allowed: the robots grip the yoke, not the
-    specimen. The yoke itself is not in the world. ``allowed``: name pairs never checked
+    specimen. The yoke and its pins move with the load: :func:`carried_world`. ``allowed``: name pairs never checked
     (:meth:`casp_twin.engines.collision.CollisionWorld.from_cell`; the robots' pair for the batched
     check of :func:`casp_twin.placement.world.path_collision_pair`)."""
     from ..engines.collision import CollisionWorld
-    from .world import SPECIMEN_DIAMETER
 
     f = cell.field
     lx, ly = motion.fixture.footprint
@@ -676,6 +706,43 @@ def _cyl_body(name, p0, p1, r, role, moves_with, gripped_by, note) -> Body:
     return Body(name, "cylinder", (float(r), float(np.linalg.norm(p1 - p0))), T, role, moves_with, tuple(gripped_by), note)
 
 
+def yoke_bodies(robots: dict, motion, tcps) -> tuple[list, list, float]:
+    """The yoke and its grip pins at the start of the load (:func:`to_placement`'s
+    ASSUMPTION): ``tcps`` ``[(robot name, T_cell_start (4, 4))]`` in the roles' order; each pin
+    along that robot's tool axis, the yoke between the pins' feet, all carried by robot_1's
+    TCP. Returns ``(bodies, grips, span [m])`` (pins first, the yoke last)."""
+    from .world import JawModel
+
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
+    r_pin = min(diam, PIN_MAX_DIAMETER) / 2
+    bodies, grips, feet = [], [], []
+    for name, T in tcps:
+        jaw = JawModel.from_robot(robots[name])
+        h = jaw.face_half_length if jaw is not None else 0.05
+        depth = jaw.depth if jaw is not None else 0.0
+        T = np.asarray(T, dtype=float)
+        z, o = T[:3, 2], T[:3, 3]
+        p1 = o - h * z  # toward the robot: the end the jaw's mouth reaches first
+        p0 = o + (depth + PIN_CLEAR) * z  # the pin's foot on the yoke
+        nm = f"grip_{name}"
+        bodies.append(_cyl_body(nm, p0, p1, r_pin, "grip", tcps[0][0], (name,),
+                                f"ASSUMPTION: grip pin {2000 * r_pin:.0f} mm (the specimen's diameter, at most 40 mm), "
+                                f"from {1000 * (depth + PIN_CLEAR):.0f} mm beyond the TCP (the jaw's mouth + {1000 * PIN_CLEAR:.0f} mm) "
+                                f"to the far end of the {2000 * h:.0f} mm clamping faces"))
+        grips.append(Grip(name, tuple(map(float, p0)), tuple(map(float, p1)), r_pin, nm))
+        feet.append((p0, z))
+    (f1, z1), (f2, _z2) = feet
+    span = float(np.linalg.norm(f2 - f1))
+    sy, sz = YOKE_SECTION
+    Ty = np.eye(4)
+    Ty[:3, :3] = _frame_z(-z1, f2 - f1)  # box z toward the robots, x along the yoke
+    Ty[:3, 3] = (f1 + f2) / 2 + z1 * (sz / 2)
+    bodies.append(Body("yoke_0", "box", (span + 2 * YOKE_OVERHANG, sy, sz), Ty, "yoke", tcps[0][0], (),
+                       f"ESTIMATE: HEB 120 section {1000 * sy:.0f} x {1000 * sz:.0f} mm, {span:.3f} m between the grip pins "
+                       f"+ {1000 * YOKE_OVERHANG:.0f} mm each side"))
+    return bodies, grips, span
+
+
 def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     """A shared placement (:class:`casp_twin.placement.shared.SharedCandidate`) as the common
     :class:`SetupPlan`. ASSUMPTION (coop.md contract 1): at each grip point the yoke
@@ -685,38 +752,11 @@ def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     during the load; the specimen stands from the fixture top to the load point (the yoke's
     centre clamp holds its end there, at the grip height the statics assume)."""
     from ..engines.timing import LoadComponent, components_from_motion
-    from ..placement.world import SPECIMEN_DIAMETER, JawModel
     from .common import _cached_robot
 
     names = [p.robot for p in cand.parts]
     robots = {pl.name: _cached_robot(pl) for pl in cell.robots}
-    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
-    r_pin = min(diam, PIN_MAX_DIAMETER) / 2
-    bodies, grips, feet = [], [], []
-    for part in cand.parts:
-        jaw = JawModel.from_robot(robots[part.robot])
-        h = jaw.face_half_length if jaw is not None else 0.05
-        depth = jaw.depth if jaw is not None else 0.0
-        T = np.asarray(part.T_cell_start, dtype=float)
-        z, o = T[:3, 2], T[:3, 3]
-        p1 = o - h * z  # toward the robot: the end the jaw's mouth reaches first
-        p0 = o + (depth + PIN_CLEAR) * z  # the pin's foot on the yoke
-        nm = f"grip_{part.robot}"
-        bodies.append(_cyl_body(nm, p0, p1, r_pin, "grip", names[0], (part.robot,),
-                                f"ASSUMPTION: grip pin {2000 * r_pin:.0f} mm (the specimen's diameter, at most 40 mm), "
-                                f"from {1000 * (depth + PIN_CLEAR):.0f} mm beyond the TCP (the jaw's mouth + {1000 * PIN_CLEAR:.0f} mm) "
-                                f"to the far end of the {2000 * h:.0f} mm clamping faces"))
-        grips.append(Grip(part.robot, tuple(map(float, p0)), tuple(map(float, p1)), r_pin, nm))
-        feet.append((p0, z))
-    (f1, z1), (f2, _z2) = feet
-    span = float(np.linalg.norm(f2 - f1))
-    sy, sz = YOKE_SECTION
-    Ty = np.eye(4)
-    Ty[:3, :3] = _frame_z(-z1, f2 - f1)  # box z toward the robots, x along the yoke
-    Ty[:3, 3] = (f1 + f2) / 2 + z1 * (sz / 2)
-    bodies.append(Body("yoke_0", "box", (span + 2 * YOKE_OVERHANG, sy, sz), Ty, "yoke", names[0], (),
-                       f"ESTIMATE: HEB 120 section {1000 * sy:.0f} x {1000 * sz:.0f} mm, {span:.3f} m between the grip pins "
-                       f"+ {1000 * YOKE_OVERHANG:.0f} mm each side"))
+    bodies, grips, span = yoke_bodies(robots, motion, [(p.robot, p.T_cell_start) for p in cand.parts])
     f = cell.field
     lx, ly = motion.fixture.footprint
     hf = motion.fixture.height
@@ -728,6 +768,7 @@ def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     bodies.insert(0, Body("fixture_0", "box", (float(lx), float(ly), float(hf)), Tf, "fixture", None, (),
                           f"the motion's fixture ({md_escape(motion.fixture.name)}): footprint and height from the motion file"))
     lp = np.asarray(cand.load_point, dtype=float)
+    diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
     bodies.insert(1, _cyl_body("specimen_0", (fx, fy, f.surface_z + hf), lp, diam / 2, "specimen", None, (),
                                "from the fixture top to the load point (the yoke's centre clamp); it stays put (not deformed) in the dry run"))
     comps1 = components_from_motion(motion)  # robot_1's base frame (docs/two-robot.md)

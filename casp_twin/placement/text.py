@@ -125,7 +125,8 @@ def format_shared(res, cell=None) -> str:
         lines.append(f"    {i + 1}. {sg['change']}: {m}, {ok}{where} (path checked at {1000 * sg['step']:g} mm steps)")
     st = res.stats
     lines.append(f"  searched {st.get('load_points', 0)} load points, {st.get('pairs', 0)} branch pairs, screened {st.get('screened', 0)}, verified {st.get('verified', 0)} in {st.get('total_s', 0.0):.2f} s")
-    lines.append("  the yoke's body is not in this collision check (casp dryrun checks it, with its grip pins, and plans, times and exports both robots)")
+    if res.collision is not None:
+        lines.append("  the yoke and its grip pins are in this collision check, carried by robot_1's TCP along the load (casp dryrun also plans, times and exports both robots)")
     return "\n".join(x for x in lines if x)
 
 

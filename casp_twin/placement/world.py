@@ -530,3 +530,39 @@ def _robot_pair_gap(world, na: str, Qa: np.ndarray, nb: str, Qb: np.ndarray, all
         return d.min(axis=(1, 2))
     except (AttributeError, KeyError, TypeError, ValueError):
         return np.full(len(Qa), -np.inf)
+
+
+# --------------------------------------------------------------------------- bodies the load carries
+
+
+def carried_world(cell, robots: dict, names, bodies, grips, margin: float):
+    """A collision world of the two robots (their pair allowed: the full check covers it) and
+    the bodies the load carries (e.g. a yoke and its grip pins,
+    :func:`casp_twin.placement.shared.yoke_bodies`); each robot's jaw
+    is allowed against its own pin, which it clamps."""
+    from ..engines.collision import CollisionWorld
+    w = CollisionWorld(margin)
+    for n in names:
+        w.add_robot(n, robots[n], cell.T_cell_base(n), home=cell.robot(n).home_q)
+    w.allow(names[0], names[1])
+    for b in bodies:
+        w.add_body(b.name, b.kind, b.params, b.T_cell)
+    for g in grips:
+        jaw = JawModel.from_robot(robots[g.robot])
+        w.allow(f"{g.robot}/{jaw.link if jaw is not None else robots[g.robot].tool_link}", g.body)
+    return w
+
+
+def carried_collision(world, bodies, paths, M, upto: int | None = None) -> dict | None:
+    """The first step (below ``upto``) at which a robot comes closer than the world's margin
+    to a carried body: ``bodies`` posed ``M[k] @ T_cell`` at step k (``M`` (S, 4, 4): the
+    carrier's motion from the start, cell frame), each robot at its configuration of that step
+    (``paths`` as :func:`casp_twin.placement.world.path_collision_pair`), or None."""
+    (na, Qa), (nb, Qb) = paths
+    for k in range(len(Qa) if upto is None else min(upto, len(Qa))):
+        for b in bodies:
+            world.set_body_pose(b.name, M[k] @ b.T_cell)
+        hit = _full_step(world, na, Qa[k], nb, Qb[k], k)
+        if hit is not None:
+            return hit
+    return None
