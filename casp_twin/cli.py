@@ -638,13 +638,9 @@ class _RobotBound:
 def cmd_dryrun(args) -> int:
     """The full-cell dry run: placement, the grip, planning, timing, exports, preview, report."""
     from .dryrun import DryRunOptions, check_options, run_dryrun
-    from .models.motion import load_motion
     from .models.poses import parse_numbers
     from .outputs.files import check_output_dir
 
-    if args.placement is not None and load_motion(args.motion).two_robot is not None:  # checked before anything is written
-        raise InputError(f"--placement: {args.motion} has a two_robot block; a two-robot set-up is placed by the dry run itself "
-                         "(use --prefer X,Y to ask for a fixture position, --robot NAME for the robot in robot_1's role)")
     if not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise InputError(f"--time-limit must be a number > 0 s, got {args.time_limit}")
     _in_range("--time-limit", args.time_limit, 0.0, MAX_TIME_LIMIT_S, " s")

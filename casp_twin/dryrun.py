@@ -117,15 +117,7 @@ def _placement_from_file(path, cell, motion, opt):
     start pose and branch re-verified for ``motion`` (:func:`casp_twin.placement.search.evaluate_start`)."""
     from .placement.search import PlacementResult, evaluate_start
 
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except OSError as e:
-        raise InputError(f"--placement {p}: cannot read ({e.strerror or e})") from None
-    except ValueError as e:
-        raise InputError(f"--placement {p}: not JSON ({e})") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{p}: must be a placement.json of casp place --json (an object), got {type(data).__name__}")
+    p, data = _read_placement_json(path)
     if data.get("motion") not in (None, motion.name):
         raise InputError(f"{p}: motion is {data.get('motion')!r}, but the dry run's motion is {motion.name!r}")
     if not data.get("feasible") or data.get("robot") is None:
@@ -160,6 +152,20 @@ def _placement_from_file(path, cell, motion, opt):
         why = c.failure or f"min margin {c.min_margin:.3f} < safety {opt.safety:g}"
         return PlacementResult(motion.name, False, None, [], [], opt.safety, 0.001, closest=c, message=f"{msg}: infeasible: {why}")
     return PlacementResult(motion.name, True, c, [], [], opt.safety, 0.001, message=f"{msg}: min margin {c.min_margin:.3f} (A{c.limiting_joint})")
+
+
+def _read_placement_json(path):
+    """``(Path, the JSON object)`` of a ``--placement`` file (one or two robots)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except OSError as e:
+        raise InputError(f"--placement {p}: cannot read ({e.strerror or e})") from None
+    except ValueError as e:
+        raise InputError(f"--placement {p}: not JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{p}: must be a placement.json of casp place --json (an object), got {type(data).__name__}")
+    return p, data
 
 
 def _abc_matrix(abc):
@@ -453,11 +459,19 @@ def _place(cell, motion, opt: DryRunOptions):
     """The set-up's placement (:func:`casp_twin.placement.place`, every mode): (SetupPlan
     candidates best first, the result's JSON, message). ``--robot`` names the robot taking
     robot_1's role, ``--prefer`` ranks by the fixture's (or the specimen's) distance to the
-    point, ``--no-snap`` lets the fixture stand off the slot crossings."""
+    point, ``--no-snap`` lets the fixture stand off the slot crossings; ``--placement FILE``
+    re-verifies the file's placement (:func:`casp_twin.placement.setup_search.reverify`)."""
     from .placement import place
+    from .placement.setup_search import reverify
 
-    res = place(cell, motion, robots=[opt.robot] if opt.robot else None, safety=opt.safety, margin=opt.margin,
-                prefer_xy=opt.prefer, snap=None if opt.snap else False)
+    if opt.placement_file:
+        p, data = _read_placement_json(opt.placement_file)
+        res = reverify(cell, motion, data, safety=opt.safety, margin=opt.margin, source=p.name)
+        if opt.robot and res.best is not None and res.best.parts[0].robot != opt.robot:
+            raise InputError(f"{p}: robot_1's role is {res.best.parts[0].robot!r}, but --robot is {opt.robot!r}")
+    else:
+        res = place(cell, motion, robots=[opt.robot] if opt.robot else None, safety=opt.safety, margin=opt.margin,
+                    prefer_xy=opt.prefer, snap=None if opt.snap else False)
     return res.setup_plans(cell, motion), res.to_json(cell), res.message
 
 
@@ -474,10 +488,6 @@ def run_two_robot_dryrun(cell, motion, out_dir, options: DryRunOptions | None = 
 
     opt = options or DryRunOptions()
     check_options(opt)
-    if opt.placement_file is not None:
-        raise InputError("--placement: a two-robot set-up is placed by the dry run itself (its placement.json holds both "
-                         "robots' starts, which only a search over the set-up re-verifies); use --prefer X,Y to ask for a fixture "
-                         "position")
     if len(opt.program) + len("_robot_1") > 24:
         raise InputError(f"--program {opt.program!r}: a two-robot run writes {opt.program}_robot_1 and _robot_2, "
                          f"{len(opt.program) + 8} characters; KRL allows 24 (use at most 16)")

@@ -216,14 +216,11 @@ def test_to_placement_bodies(run):
     del cell
 
 
-def test_cli_refuses_placement_file_and_long_program(capsys, tmp_path):
-    """--robot, --prefer and --no-snap work for two-robot motions (tests/test_setup_search.py);
-    --placement is refused with its reason, before anything is written."""
+def test_cli_refuses_a_long_program(capsys, tmp_path):
+    """--robot, --prefer, --no-snap and --placement work for two-robot motions
+    (tests/test_setup_search.py); a program name too long for two robots is refused."""
     from casp_twin.cli import main
 
-    rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", str(tmp_path / "o"), "--placement", str(tmp_path / "p.json")])
-    err = capsys.readouterr().err
-    assert rc == 2 and "--placement: " in err and "placed by the dry run itself" in err and err.count("\n") == 1
     rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", str(tmp_path / "o"), "--program", "a" * 17])
     err = capsys.readouterr().err
     assert rc == 2 and "KRL allows 24 (use at most 16)" in err and err.count("\n") == 1

@@ -276,7 +276,7 @@ def test_grip_points_in_the_load_frame(cell):
 # --------------------------------------------------------------------------- the CLI
 
 
-def test_cli_place_json_and_dryrun_refusal(capsys):
+def test_cli_place_json_and_map_refusal(capsys):
     from casp_twin.cli import main
 
     rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--step", "0.02", "--top", "1", "--json"])
@@ -294,10 +294,6 @@ def test_cli_place_json_and_dryrun_refusal(capsys):
     rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--step", "0.02", "--top", "1"])
     text = capsys.readouterr().out
     assert rc == 0 and "robot_1: branch" in text and "robot_2: branch" in text and "kN*m" in text and "q_start = [" in text
-    rc = main(["dryrun", "--cell", str(CELL), "--motion", str(SHARED), "--out", "/nonexistent/never", "--placement", "p.json"])
-    err = capsys.readouterr().err
-    assert rc == 2 and "--placement: " in err and "placed by the dry run itself" in err and err.count("\n") == 1
-    assert not Path("/nonexistent/never").exists()  # refused before anything is written
     rc = main(["place", "--cell", str(CELL), "--motion", str(SHARED), "--map", "m.sqlite"])
     err = capsys.readouterr().err
     assert rc == 2 and "a force map screens one robot's start poses" in err and err.count("\n") == 1

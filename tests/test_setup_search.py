@@ -209,3 +209,51 @@ def test_yoke_that_reaches_into_the_jaws_is_rejected(cell, shared, monkeypatch):
     res = place(cell, m, step=STEP, top_k=1, compare_single=False, fallbacks=False)
     assert not res.feasible and res.collision["rejected"] == res.collision["checked"] > 0
     assert "yoke_0 overlapping" in res.collision["reasons"][0]["reason"] and "yoke_0" in res.message
+
+
+# --------------------------------------------------------------------------- --placement FILE of a two-robot motion
+
+
+@pytest.fixture(scope="module")
+def beam_file(cell):
+    m = load_motion(MOTIONS / "beam_two_point.yaml")
+    res = place(cell, m, top_k=1)  # the dry run's step (1 mm)
+    return m, res, json.loads(json.dumps(res.to_json(cell)))
+
+
+def test_placement_file_reverifies_to_the_same_set_up(cell, beam_file, tmp_path):
+    from casp_twin.dryrun import _place
+    from casp_twin.placement import reverify
+    from casp_twin.procedure.options import DryRunOptions
+
+    m, res, js = beam_file
+    for data in (js, {"placement_search": js, "two_robot_placement": {}}):  # casp place --json, a dry run's placement.json
+        r = reverify(cell, m, data)
+        assert r.feasible and r.best.fixture_point == pytest.approx(res.best.fixture_point, abs=1e-12)
+        assert [p.branch for p in r.best.parts] == [p.branch for p in res.best.parts]
+        assert r.best.min_margin == pytest.approx(res.best.min_margin, rel=1e-12)
+        for a, b in zip(r.best.parts, res.best.parts, strict=True):
+            np.testing.assert_allclose(a.Q, b.Q, atol=1e-12)
+    f = tmp_path / "placement.json"
+    f.write_text(json.dumps(js))
+    plans, pj, msg = _place(cell, m, DryRunOptions(placement_file=str(f)))
+    assert len(plans) == 1 and msg.startswith("placement from placement.json: robot_1") and "re-verified" in msg
+    np.testing.assert_allclose(plans[0].parts[0].Q, res.best.parts[0].Q, atol=1e-12)
+
+
+def test_placement_file_that_no_longer_holds(cell, beam_file):
+    from casp_twin.placement import reverify
+
+    m, _res, js = beam_file
+    bad = json.loads(json.dumps(js))
+    bad["robots"][0]["q_start"][0] += 0.01
+    with pytest.raises(InputError, match="q_start is not the"):
+        reverify(cell, m, bad)
+    other = json.loads(json.dumps(js))
+    other["robots"][1]["branch"] = "back-down-flip"
+    r = reverify(cell, m, other)
+    assert not r.feasible and r.best is None and "infeasible: no feasible placement with these branches stands there" in r.message
+    with pytest.raises(InputError, match="two_robot_mode is 'independent', but tensile_60kN_shared is of mode shared"):
+        reverify(cell, load_motion(MOTIONS / "tensile_60kN_shared.yaml"), {**js, "motion": "tensile_60kN_shared"})
+    with pytest.raises(InputError, match="holds no feasible placement"):
+        reverify(cell, m, {**js, "feasible": False})

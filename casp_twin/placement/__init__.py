@@ -18,6 +18,6 @@ See docs/placement.md, docs/two-robot.md and docs/architecture.md.
 
 from .results import Candidate, PlacementResult, Suggestion, format_report
 from .search import evaluate_start
-from .setup_search import MODES, place, setup_mode
+from .setup_search import MODES, place, reverify, setup_mode
 
-__all__ = ["MODES", "Candidate", "PlacementResult", "Suggestion", "evaluate_start", "format_report", "place", "setup_mode"]
+__all__ = ["MODES", "Candidate", "PlacementResult", "Suggestion", "evaluate_start", "format_report", "place", "reverify", "setup_mode"]

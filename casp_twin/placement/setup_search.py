@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from ..errors import InputError
 
-__all__ = ["MODES", "place", "setup_mode"]
+__all__ = ["MODES", "place", "reverify", "setup_mode"]
 
 MODES = ("single", "shared", "opposed", "independent")
 
@@ -127,3 +127,66 @@ def place(
     from .independent import place_independent
 
     return place_independent(cell, motion, robots, top_k=k, prefer_xy=prefer, snap=snap, **common, **options)
+
+
+def _point_of(mode: str, cand) -> tuple[float, float]:
+    """Where a two-robot candidate stands on the field (x, y) [m, cell]: its fixture, or the
+    specimen's centre (opposed)."""
+    return (float(cand.centre[0]), float(cand.centre[1])) if mode == "opposed" else tuple(float(v) for v in cand.fixture_point)
+
+
+def reverify(cell, motion, data: dict, *, safety: float = 1.0, margin: float = 0.02, source: str = "placement file"):
+    """A two-robot placement of a ``casp place --json`` (or a dry run's ``placement.json``)
+    checked again for ``motion`` in ``cell``: the file's robots in their roles, its fixture
+    point (opposed: the specimen's centre) and each robot's branch and start configuration.
+    The set-up's own search runs ranked by that point with the file's roles (:func:`place`;
+    every check of a fresh search: the path on one branch, the margins at every step, the
+    collisions of every body); the file's placement is the answer when a feasible candidate
+    stands at the file's point with the file's branches and start configurations (1e-6 rad).
+
+    Returns:
+        the set-up's answer with ``best`` the file's placement (feasible) or None (infeasible,
+        ``message`` why).
+    """
+    import math
+
+    import numpy as np
+
+    mode = setup_mode(motion)
+    if mode == "single":
+        raise InputError(f"{source}: {motion.name} is a one-robot motion (the one-robot placement file is re-verified by the dry run)")
+    if "placement_search" in data and isinstance(data["placement_search"], dict):
+        data = data["placement_search"]  # a dry run's placement.json
+    if data.get("motion") not in (None, motion.name):
+        raise InputError(f"{source}: motion is {data.get('motion')!r}, but the dry run's motion is {motion.name!r}")
+    if data.get("two_robot_mode") != mode:
+        raise InputError(f"{source}: two_robot_mode is {data.get('two_robot_mode')!r}, but {motion.name} is of mode {mode}")
+    if not data.get("feasible") or not data.get("robots"):
+        raise InputError(f"{source}: holds no feasible placement (feasible: {data.get('feasible')!r}); choose one with casp place")
+    key = "specimen_centre_cell" if mode == "opposed" else "fixture_point"
+    try:
+        names = [str(r["robot"]) for r in data["robots"]]
+        branches = [str(r["branch"]) for r in data["robots"]]
+        q_file = [np.asarray(r["q_start"], dtype=float) for r in data["robots"]]
+        xy = (float(data[key][0]), float(data[key][1]))
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise InputError(f"{source}: robots[*].robot, .branch, .q_start and {key} are required ({type(e).__name__}: {e})") from None
+    if len(names) != 2 or any(q.shape != (6,) or not np.all(np.isfinite(q)) for q in q_file) or not all(map(math.isfinite, xy)):
+        raise InputError(f"{source}: two robots with 6 finite start joint values each and a finite {key} are required")
+    res = place(cell, motion, names, safety=safety, margin=margin, prefer_xy=xy, top_k=8, fallbacks=False)
+    what = f"placement from {source}: {names[0]} {branches[0]} + {names[1]} {branches[1]} at ({xy[0]:.3f}, {xy[1]:.3f}) m, re-verified"
+    for c in res.candidates:
+        if math.hypot(*(np.subtract(_point_of(mode, c), xy))) > 1e-6 or [p.branch for p in c.parts] != branches:
+            continue
+        dq = max(float(np.max(np.abs((p.Q[0] - q + np.pi) % (2 * np.pi) - np.pi))) for p, q in zip(c.parts, q_file, strict=True))
+        if dq > 1e-6:
+            raise InputError(f"{source}: q_start is not the {'/'.join(branches)} start of the placement (largest difference "
+                             f"{math.degrees(dq):.4g} deg)")
+        res.best, res.alternatives, res.feasible = c, [], True
+        res.message = f"{what}: margin {c.min_margin:.3f} (the smaller of the two robots', smallest at step {c.min_step})"
+        return res
+    why = res.message if not res.feasible else "no feasible placement with these branches stands there (the nearest: " + \
+        f"({_point_of(mode, res.best)[0]:.3f}, {_point_of(mode, res.best)[1]:.3f}) m, {' + '.join(p.branch for p in res.best.parts)})"
+    res.best, res.alternatives, res.feasible = None, [], False
+    res.message = f"{what}: infeasible: {why}"
+    return res
