@@ -393,3 +393,16 @@ def roles(cell, robots, mode: str) -> list[str]:
     if len(chosen) != 2 or chosen[0] == chosen[1]:
         raise InputError(f"two_robot mode {mode} needs two different robots of the cell (robot_1, robot_2), got {chosen}")
     return chosen
+
+
+def collision_record(collision: bool, margin: float) -> dict | None:
+    """The collision check's record every search keeps (None when not checked): the clearance
+    ``margin_m``, how many placements were ``checked`` and ``rejected``, and the ``reasons``."""
+    return {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
+
+
+def collision_free_note(coll: dict, margin: float) -> str:
+    """The feasible answer's note on the collision check: how many colliding placements the
+    walk skipped."""
+    n = coll["rejected"]
+    return f", collision-free at {margin:g} m ({n} colliding placement{'s' if n != 1 else ''} skipped)"

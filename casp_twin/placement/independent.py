@@ -52,6 +52,8 @@ from .common import (
     _robot_ctx,
     _statics,
     check_prefer,
+    collision_free_note,
+    collision_record,
     fixture_points,
     heights,
     nearest_done,
@@ -61,7 +63,7 @@ from .common import (
 from .results import Answer
 from .split import _block_rot as _blockrot
 from .text import format_independent  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
-from .world import path_collision_pair
+from .world import hit_text, path_collision_pair
 
 __all__ = ["IndependentCandidate", "IndependentResult", "format_independent", "independent_world", "place_independent", "to_placement"]
 
@@ -405,7 +407,7 @@ def place_independent(
                               round(float(setups[p[1]][2][p[2]][1]), 6), setups[p[1]][0], p[3][0], p[4][0]))
     if prefer_xy is not None:  # nearest first among the pairs that may carry the loads (stable: then as above)
         pairs.sort(key=lambda p: (p[0] < safety, nearest_key(setups[p[1]][2][p[2]], prefer_xy, 0.0)[0]))
-    coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
+    coll = collision_record(collision, margin)
     robots_cc = None
     cands: list[IndependentCandidate] = []
     full: dict = {}
@@ -455,7 +457,7 @@ def place_independent(
                 other = parts[1 - i_hit].robot
                 if not any(x.startswith(f"{other}/") for pr in hit["pairs"] for x in pr):
                     alone.add((si, n, i_hit, (a1, a2)[i_hit][0]))
-                reason = _hit_reason(hit, margin, names_map)
+                reason = hit_text(hit, margin, names_map, "common step")
                 coll["rejected"] += 1
                 coll["reasons"].append({"fixture_point": list(cand.fixture_point), "rotation_deg": rot,
                                         "branches": [p.branch for p in parts], "min_margin": _fin(cand.min_margin),
@@ -481,7 +483,7 @@ def place_independent(
                        f"(margin {np.min(p2.margins):.3f}), two-robot margin {b.min_margin:.3f} (smallest at step {b.min_step}) "
                        f"along {prob.S} common steps")
         if coll is not None:
-            res.message += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+            res.message += collision_free_note(coll, margin)
     elif coll is not None and coll["rejected"] and first_hit is not None and (res.closest is first_hit):
         res.message = (f"infeasible: all {coll['checked']} placements checked that carry both loads collide (clearance {margin:g} m); "
                        f"the best: {coll['reasons'][0]['reason']}")
@@ -614,13 +616,6 @@ def independent_world(cell, robots: dict, motion, cand: IndependentCandidate, ma
     w = CollisionWorld.from_cell(cell, robots, fixtures=[(fixture[1], fixture[2], fixture[3]), (comp[1], comp[2], comp[3])],
                                  specimens=specimens, margin=margin, allowed=allowed)
     return w, names
-
-
-def _hit_reason(hit: dict, margin: float, names: dict) -> str:
-    where = "the start" if hit["step"] == 0 else f"common step {hit['step']}"
-    pa, pb = (names.get(x, x) for x in (hit["closest"] or hit["pairs"][0]))
-    d = "overlapping" if hit["distance_m"] < 0 else f"{1000 * hit['distance_m']:.1f} mm apart"
-    return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
 
 
 # --------------------------------------------------------------------------- fallbacks

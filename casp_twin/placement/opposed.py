@@ -56,6 +56,8 @@ from .common import (
     _check_path_options,
     _robot_ctx,
     check_prefer,
+    collision_free_note,
+    collision_record,
     heights,
     nearest_done,
     nearest_key,
@@ -65,7 +67,7 @@ from .results import Answer
 from .split import _block_rot as _blockrot
 from .split import opposed_wrenches
 from .text import format_opposed  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
-from .world import path_collision_pair
+from .world import hit_text, path_collision_pair
 
 __all__ = ["OpposedCandidate", "OpposedResult", "format_opposed", "opposed_world", "place_opposed", "to_placement"]
 
@@ -377,13 +379,6 @@ def opposed_world(cell, robots: dict, names, jaw_links, specimen, margin: float 
     return CollisionWorld.from_cell(cell, robots, specimens=[(np.asarray(p1), np.asarray(p2), r)], margin=margin, allowed=allowed)
 
 
-def _hit_text(hit: dict, margin: float) -> str:
-    where = "the start" if hit["step"] == 0 else f"load-path step {hit['step']}"
-    pa, pb = hit["closest"] or hit["pairs"][0]
-    d = "overlapping" if hit["distance_m"] < 0 else f"{1000 * hit['distance_m']:.1f} mm apart"
-    return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
-
-
 # --------------------------------------------------------------------------- the search
 
 
@@ -472,7 +467,7 @@ def place_opposed(
 
     # 3. the best pairs: the collision check at the start (cheap, one world per centre and
     # axis), then both paths at every step and the collision check along the whole path
-    coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
+    coll = collision_record(collision, margin)
     cands: list[OpposedCandidate] = []
     first_hit = None
     stats["fine_path_failed"] = 0
@@ -484,7 +479,7 @@ def place_opposed(
 
     def reject(hit, v, ax, centre, branches, cand=None):
         nonlocal first_hit
-        reason = _hit_text(hit, margin)
+        reason = hit_text(hit, margin)
         coll["rejected"] += 1
         coll["reasons"].append({"specimen_centre": [float(x) for x in centre], "yaw_deg": ax.yaw_deg, "roll_deg": ax.roll_deg,
                                 "branches": list(branches), "screened_margin": _fin(v), **hit, "reason": reason})
@@ -554,7 +549,7 @@ def place_opposed(
         res.message += (f"; {b.parts[0].robot} {b.parts[0].branch} and {b.parts[1].robot} {b.parts[1].branch}, "
                        f"margin {b.min_margin:.3f} (the smaller of the two, smallest at step {b.min_step}) along {len(b.margin)} steps")
         if coll is not None:
-            res.message += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+            res.message += collision_free_note(coll, margin)
     elif coll is not None and coll["rejected"] and (res.closest is None or res.closest.collision):
         res.message = (f"infeasible: all {coll['checked']} placements checked that may carry the load (screened margin >= {safety:g}) "
                        f"collide (clearance {margin:g} m); the best: {coll['reasons'][0]['reason']}")

@@ -58,6 +58,7 @@ from .common import (  # noqa: F401 (re-exported: the pieces every set-up's sear
     _robot_ctx,
     _RobotCtx,
     _rotvec_matrix,
+    collision_free_note,
     grid_points,
     heights,
     make_schedule,
@@ -576,7 +577,7 @@ def place(
     if best is not None:
         msg = f"feasible: {best.robot}, branch {best.branch}, min margin {best.min_margin:.3f} (A{best.limiting_joint}) along {sched.n + 1} steps"
         if coll is not None:
-            msg += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+            msg += collision_free_note(coll, margin)
     elif all_collide:
         msg = (
             f"infeasible: all {coll['checked']} placements that carry the loads collide (clearance {margin:g} m); "

@@ -101,7 +101,8 @@ def place(
         from .search import place as place_single
 
         rank = rank or ("nearest" if prefer_xy is not None else "margin")
-        return place_single(cell, motion, robots, force_map, k, snap=bool(snap), rank=rank, prefer_xy=prefer_xy, **common, **options)
+        return place_single(cell, motion, robots=robots, force_map=force_map, top_k=k, snap=bool(snap), rank=rank, prefer_xy=prefer_xy,
+                            **common, **options)
     what = f"two_robot mode {mode}"
     if force_map is not None:
         raise InputError(f"{what}: a force map screens one robot's start poses for the whole wrench at its TCP; in a two-robot "

@@ -63,6 +63,8 @@ from .common import (
     _robot_ctx,
     _statics,
     check_prefer,
+    collision_free_note,
+    collision_record,
     fixture_points,
     heights,
     nearest_done,
@@ -78,6 +80,7 @@ from .world import (
     _path_collision,
     carried_collision,
     carried_world,
+    hit_text,
     path_collision_pair,
 )
 
@@ -448,7 +451,7 @@ def place_shared(
         order = order[np.lexsort((near[order], screened[order] < safety))]  # stable: nearest first, then as above
     order = [int(j) for j in order if np.isfinite(screened[j])][:_MAX_WALK]
     cands: list[SharedCandidate] = []
-    coll = {"margin_m": margin, "checked": 0, "rejected": 0, "reasons": []} if collision else None
+    coll = collision_record(collision, margin)
     robots_cc = None
     first_hit = None  # (pair, paths, reason) of the best colliding pair
     full: dict = {}
@@ -487,7 +490,7 @@ def place_shared(
                 hit = yk if yk is not None else hit
             coll["checked"] += 1
             if hit is not None:
-                reason = _hit_text(hit, margin)
+                reason = hit_text(hit, margin)
                 coll["rejected"] += 1
                 coll["reasons"].append({"fixture_point": [float(P[n][0]), float(P[n][1])],
                                         "branches": [LABELS[codes[0]], LABELS[codes[1]]],
@@ -518,7 +521,7 @@ def place_shared(
             f"two-robot margin {b.min_margin:.3f} (smallest at step {k}) along {prob.S} steps"
         )
         if coll is not None:
-            res.message += f", collision-free at {margin:g} m ({coll['rejected']} colliding placement{'s' if coll['rejected'] != 1 else ''} skipped)"
+            res.message += collision_free_note(coll, margin)
     elif coll is not None and coll["rejected"]:
         res.message = (f"infeasible: all {coll['checked']} placements checked that may carry the load (screened margin >= {safety:g}) "
                        f"collide (clearance {margin:g} m); the best: {coll['reasons'][0]['reason']}")
@@ -593,13 +596,6 @@ def _rank_key(c: SharedCandidate):
     better-conditioned pair, then the smaller fixture x, y and the branch labels."""
     return (-round(c.min_margin, 6), round(c.max_cond, 3), round(c.fixture_point[0], 6), round(c.fixture_point[1], 6),
             tuple(p.branch for p in c.parts))
-
-
-def _hit_text(hit: dict, margin: float) -> str:
-    where = "the start" if hit["step"] == 0 else f"load-path step {hit['step']}"
-    pa, pb = hit["closest"] or hit["pairs"][0]
-    d = "overlapping" if hit["distance_m"] < 0 else f"{1000 * hit['distance_m']:.1f} mm apart"
-    return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
 
 
 def _suggest(cell, motion, spec, step, safety, collision, margin, angle_step_deg, max_joint_step_deg, robots=None) -> list[dict]:

@@ -414,6 +414,15 @@ def path_collision_pair(world, paths, env_world=None, batched: bool = True) -> d
     return _path_collision(lambda: world, paths, env_world if env_world is not None else _SAME)
 
 
+def hit_text(hit: dict, margin: float, names: dict | None = None, step: str = "load-path step") -> str:
+    """One line of why a two-robot placement collides: where (the start, or ``step`` k), which
+    robot, the closest pair (object names mapped through ``names``) and its distance."""
+    where = "the start" if hit["step"] == 0 else f"{step} {hit['step']}"
+    pa, pb = ((names or {}).get(x, x) for x in (hit["closest"] or hit["pairs"][0]))
+    d = "overlapping" if hit["distance_m"] < 0 else f"{1000 * hit['distance_m']:.1f} mm apart"
+    return f"at {where} {hit['robot']} comes closer than {margin:g} m: {pa}-{pb} {d}"
+
+
 _SAME = object()  # _path_collision: the batched pass in the full world itself
 
 
