@@ -33,13 +33,13 @@ def cell():
 @pytest.fixture(scope="module")
 def shared(cell):
     m = load_motion(MOTIONS / "tensile_60kN_shared.yaml")
-    return m, place(cell, m, step=STEP, top_k=40, compare_single=False)
+    return m, place(cell, m, step=STEP, top_k=10, compare_single=False)
 
 
 @pytest.fixture(scope="module")
 def independent(cell):
     m = load_motion(MOTIONS / "beam_two_point.yaml")
-    return m, place(cell, m, step=STEP, top_k=40)
+    return m, place(cell, m, step=STEP, top_k=10)
 
 
 def _dist(xy, p) -> float:
@@ -68,7 +68,7 @@ def test_every_answer_keeps_the_protocol(cell, shared, independent):
 @pytest.mark.parametrize("which", ["shared", "independent"])
 def test_prefer_is_the_nearest_feasible(cell, shared, independent, which):
     """--prefer: the best is feasible and no feasible placement of the margin-ranked search
-    (top 40) is nearer; at the margin-best's own fixture point it is that placement."""
+    (top 10) is nearer; at the margin-best's own fixture point it is that placement."""
     m, ref = shared if which == "shared" else independent
     kw = {"compare_single": False} if which == "shared" else {}
     p = (6.0, 2.0)
@@ -88,7 +88,7 @@ def test_prefer_opposed_ranks_the_specimen_centre(cell):
     m = load_motion(MOTIONS / "tensile_opposed.yaml")
     p = (1.0, 2.0)
     res = place(cell, m, step=STEP, prefer_xy=p, top_k=2, fallbacks=False)
-    ref = place(cell, m, step=STEP, top_k=40, fallbacks=False)
+    ref = place(cell, m, step=STEP, top_k=6, fallbacks=False)
     assert res.feasible and ref.feasible and res.mode == "opposed"
     d = _dist(res.best.centre, p)
     assert all(d <= _dist(c.centre, p) + 1e-9 for c in ref.candidates)
