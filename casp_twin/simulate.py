@@ -327,9 +327,10 @@ def _plan_of_run(d: Path, cell, motion):
     safety = float(search.get("safety", 1.0))
     margin = float((search.get("collision_rejected") or {}).get("margin_m", 0.02))
     want = [(r["robot"], r["branch"], np.asarray(r["start_pose_cell"]["xyz"], float)) for r in chosen["robots"]]
-    from .placement.setups import place_setup
+    from .placement import place
 
-    for plan in place_setup(cell, motion, safety, margin)[0]:
+    res = place(cell, motion, safety=safety, margin=margin)
+    for plan in res.setup_plans(cell, motion):
         got = [(p.robot, p.branch, np.asarray(p.T_cell_start, float)[:3, 3]) for p in plan.parts]
         if plan.mode == chosen.get("mode") and len(got) == len(want) and all(
                 a[0] == b[0] and a[1] == b[1] and np.abs(a[2] - b[2]).max() < 1e-6 for a, b in zip(got, want, strict=True)):

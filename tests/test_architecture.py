@@ -166,14 +166,7 @@ def test_the_circle_check_finds_a_circle():
     assert "casp_twin.models.cell" in reach
 
 
-#: modules of the two parallel stacks that issue 16's unification is merging (one placement
-#: search, one exporter, one simulation): known debt, strict, so a module that gets short or
-#: states its reason must leave this list
-UNIFYING = {"casp_twin.placement.search", "casp_twin.placement.shared"}
-
-
-@pytest.mark.parametrize("mod", [pytest.param(m, marks=pytest.mark.xfail(strict=True, reason="being unified (issue 16)"))
-                                 if m in UNIFYING else m for m in sorted(MODULES)])
+@pytest.mark.parametrize("mod", sorted(MODULES))
 def test_long_modules_say_why(mod):
     """No module passes ~800 lines without a reason stated in its docstring (a paragraph
     starting ``Size:``)."""
