@@ -994,7 +994,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seconds", type=float, default=None, help="stop the server after this many seconds (default: until Ctrl-C)")
     s.add_argument("--load-seconds", type=float, default=6.0, help="preview seconds for the load phase (default 6)")
     s.set_defaults(func=cmd_preview)
+
+    s = sub.add_parser("serve", help="the lab's web app: enter a test, check its placement, run its dry run, read the results (docs/api.md)")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs --token or --token-file)")
+    s.add_argument("--port", type=int, default=8765, help="port (default 8765)")
+    s.add_argument("--workspace", default="casp-workspace", help="folder of the app's runs (default ./casp-workspace)")
+    s.add_argument("--cell", default=None, help="cell YAML (default: scenes/dual_cell.yaml)")
+    s.add_argument("--token", default=None, help="a shared secret every request must carry (or CASP_SERVE_TOKEN)")
+    s.add_argument("--token-file", default=None, help="a file whose first line is the token")
+    s.add_argument("--workers", type=int, default=1, help="jobs that run at once (1..8, default 1); the rest wait in a queue")
+    s.add_argument("--max-queued", type=int, default=8, help="jobs that may wait (default 8); more is refused")
+    s.set_defaults(func=cmd_serve)
     return p
+
+
+def cmd_serve(args) -> int:
+    """`casp serve`: the web app (casp_twin.serve), until Ctrl-C."""
+    from .serve import serve
+
+    return serve(args)
 
 
 def _value_options(parser: argparse.ArgumentParser) -> set[str]:

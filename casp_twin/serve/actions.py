@@ -1,0 +1,182 @@
+"""Every call of the web app into the library, in one place.
+
+The app's pages and JSON endpoints never import the pipeline directly: they call
+:func:`validate_motion`, :func:`check_placement` and :func:`run_dry_run` here. When the one-
+and two-robot placement become one entry, only this module changes.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+#: the bundled scenes beside the package (a clone or an editable install)
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+DEFAULT_CELL = SCENES / "dual_cell.yaml"
+MOTIONS = SCENES / "motions"
+#: an uploaded or posted motion: at most 1 MB (a motion file of the CLI: at most 10 MB)
+MAX_MOTION_BYTES = 1_000_000
+
+
+def examples() -> dict[str, Path]:
+    """The bundled example motions: name (file stem) -> path."""
+    return {p.stem: p for p in sorted(MOTIONS.glob("*.yaml"))} if MOTIONS.is_dir() else {}
+
+
+def example_dict(name: str) -> dict:
+    """A bundled example as the dict of its YAML (as the file reads)."""
+    ex = examples()
+    if name not in ex:
+        raise InputError(f"example must be one of {', '.join(ex)}, got {name!r}")
+    return parse_motion_yaml(ex[name].read_text(encoding="utf-8"), ex[name].name)
+
+
+def parse_motion_yaml(text: str, source: str = "motion") -> Any:
+    """YAML text -> data, read as the CLI reads a motion file (strict loader, size bound)."""
+    import yaml
+
+    from ..models.cell import _StrictLoader, _yaml_error
+
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_MOTION_BYTES:
+        raise InputError(f"{source}: larger than {MAX_MOTION_BYTES // 1_000_000} MB; not a motion file")
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise _yaml_error(source, e) from None
+    except RecursionError:
+        raise InputError(f"{source}: YAML error: nested too deeply") from None
+    except ValueError as e:
+        raise InputError(" ".join(f"{source}: YAML error: {e}".split())[:500]) from None
+
+
+def validate_motion(data: Any, source: str = "motion"):
+    """The motion parser of the CLI (:meth:`Motion.from_dict`): a Motion or a one-line InputError."""
+    from ..models.motion import Motion
+
+    return Motion.from_dict(data, source)
+
+
+def motion_yaml(data: dict) -> str:
+    """A motion dict as YAML that ``casp`` reads unchanged."""
+    import yaml
+
+    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True, default_flow_style=None, width=100)
+
+
+def load_cell(path=None):
+    from ..models.cell import load_cell as _load
+
+    return _load(path or DEFAULT_CELL)
+
+
+def cell_plan(cell) -> dict:
+    """What the plan of the field needs: its size, slot crossings and the robots' bases [m]."""
+    f = cell.field
+    xs = [f.slot_offset[0] + k * f.slot_pitch[0] for k in range(int((f.length - f.slot_offset[0]) / f.slot_pitch[0] + 1e-9) + 1)]
+    ys = [f.slot_offset[1] + k * f.slot_pitch[1] for k in range(int((f.width - f.slot_offset[1]) / f.slot_pitch[1] + 1e-9) + 1)]
+    robots = []
+    for r in cell.robots:
+        robots.append({"name": r.name, "xy": [float(r.base.xyz[0]), float(r.base.xyz[1])]})
+    return {"name": cell.name, "length": float(f.length), "width": float(f.width), "xs": xs, "ys": ys,
+            "pitch": list(f.slot_pitch), "offset": list(f.slot_offset), "robots": robots}
+
+
+def check_placement(cell_path, motion_path, out_dir: Path, progress=None) -> dict:
+    """The placement of ``casp place --json`` (one or two robots, as the CLI dispatches them),
+    written to ``out_dir/placement.json``, with the start slice's heatmap for one robot."""
+    from ..models.cell import load_cell as _load_cell
+    from ..models.motion import load_motion
+    from ..outputs.files import atomic_write_text, dumps_strict
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cell = _load_cell(cell_path)
+    motion = load_motion(motion_path)
+    _say(progress, f"placement of {motion.name} in {cell.name} ...")
+    if motion.two_robot is not None:
+        mode = motion.two_robot.mode
+        if mode == "opposed":
+            from ..placement.opposed import place_opposed
+
+            res = place_opposed(cell, motion, top_k=5, step=0.001, safety=1.0, collision=True, margin=0.02, fallbacks=True)
+        elif mode == "independent":
+            from ..placement.independent import place_independent
+
+            res = place_independent(cell, motion, step=0.001, safety=1.0, margin=0.02, top_k=5, collision=True, fallbacks=True)
+        else:
+            from ..placement.shared import place_shared
+
+            res = place_shared(cell, motion, top_k=5, step=0.001, safety=1.0, collision=True, margin=0.02,
+                               compare_single=True, fallbacks=True)
+        out = res.to_json(cell)
+        out["two_robot_mode"] = mode
+    else:
+        from ..placement.search import place
+
+        res = place(cell, motion, top_k=5, step=0.001, safety=1.0, snap=False, rank="margin", fallbacks=True,
+                    collision=True, margin=0.02)
+        out = res.to_json()
+        if res.best is not None:
+            _say(progress, "heatmap of the start slice ...")
+            try:
+                from ..dryrun import write_heatmap
+                from ..models.robot import robot_for_placement
+
+                robot = robot_for_placement(cell.robot(res.best.robot))
+                write_heatmap(out_dir / "heatmap.png", robot, res.best, cell)
+            except Exception as e:  # the heatmap is an illustration: the placement stands without it
+                _say(progress, f"heatmap skipped: {type(e).__name__}")
+    atomic_write_text(out_dir / "placement.json", dumps_strict(out, indent=1))
+    _say(progress, "placement done: " + ("feasible" if out.get("feasible") else "not feasible"))
+    return out
+
+
+def run_dry_run(cell_path, motion_path, out_dir: Path, options: dict | None = None, progress=None) -> dict:
+    """The dry run of ``casp dryrun`` into ``out_dir``; the verdict is the report's first line."""
+    from ..dryrun import DryRunOptions, run_dryrun
+
+    o = options or {}
+    opt = DryRunOptions(seed=int(o.get("seed", 0)), simulate=bool(o.get("simulate", True)), force=True)
+    res = run_dryrun(str(cell_path), str(motion_path), out_dir, opt, progress=progress)
+    return {"ok": bool(res.ok), "reason": res.reason, "verdict": report_verdict(Path(out_dir) / "report.md"),
+            "files": sorted(str(Path(v).name) for v in res.files.values())}
+
+
+def report_verdict(report: Path) -> str | None:
+    """GO or NO-GO from the report's first verdict line (``**GO**: ...``)."""
+    try:
+        for line in report.read_text(encoding="utf-8").splitlines():
+            s = line.strip()
+            if s.startswith("**GO**"):
+                return "GO"
+            if s.startswith("**NO-GO**"):
+                return "NO-GO"
+    except OSError:
+        return None
+    return None
+
+
+def apply_suggestion(data: dict, sug: dict) -> dict:
+    """The motion with one placement suggestion applied (start height, orientation, load scale)."""
+    d = copy.deepcopy(data)
+    if "z" in sug and isinstance(d.get("start"), dict):
+        d["start"]["z_m"] = round(float(sug["z"]), 4)
+    abc = sug.get("abc_deg")
+    scale = sug.get("load_scale")
+    for lp in d.get("load_paths", []) if isinstance(d.get("load_paths"), list) else []:
+        if abc is not None:
+            lp["orientation_abc_deg"] = [round(float(v), 3) for v in abc]
+        if scale is not None and math.isfinite(float(scale)):
+            for key in ("force_N", "torque_Nm"):
+                if isinstance(lp.get(key), list):
+                    lp[key] = [round(float(v) * float(scale), 3) for v in lp[key]]
+    return d
+
+
+def _say(progress, msg: str) -> None:
+    if progress is not None:
+        progress(msg)

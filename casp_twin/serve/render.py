@@ -1,0 +1,153 @@
+"""What the pages show, as escaped HTML/SVG: the plan of the field, the margin plot, the report
+(Markdown, raw HTML off), KRL with highlighting, the run list's filter and sort."""
+
+from __future__ import annotations
+
+import math
+import re
+from html import escape
+
+from markupsafe import Markup
+
+
+def safe_filename(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name or "motion")).strip("._") or "motion"
+    return s[:80]
+
+
+def markdown(text: str) -> Markup:
+    """A report in HTML: markdown-it with raw HTML off (a name can never become markup)."""
+    from markdown_it import MarkdownIt
+
+    md = MarkdownIt("commonmark", {"html": False, "linkify": False}).enable("table")
+    return Markup(md.render(text))
+
+
+_KRL_KW = re.compile(r"\b(DEF|END|DEFDAT|ENDDAT|DECL|GLOBAL|INI|PTP|LIN|CIRC|SPTP|SLIN|IF|THEN|ELSE|ENDIF|WAIT|FOR|"
+                     r"ENDFOR|WHILE|ENDWHILE|LOOP|ENDLOOP|HALT|TRIGGER|WHEN|DISTANCE|DELAY|DO|INTERRUPT|ON|OFF|"
+                     r"BAS|TRUE|FALSE|SEC|C_PTP|C_DIS|C_VEL|REAL|INT|BOOL|FRAME|E6AXIS|E6POS|POS|AXIS|CHAR|STRUC|"
+                     r"SIGNAL|CONTINUE|EXIT|RETURN|SWITCH|CASE|DEFAULT|ENDSWITCH|GOTO|NOT|AND|OR|EXOR)\b", re.I)
+
+
+def krl_html(text: str) -> Markup:
+    """KRL source with comments, keywords, numbers and system variables marked (escaped first)."""
+    out = []
+    for line in text.splitlines():
+        code, sep, comment = line.partition(";")
+        h = escape(code)
+        h = re.sub(r"(\$[A-Za-z_][A-Za-z0-9_]*)", r'<span class="k-sys">\1</span>', h)
+        h = _KRL_KW.sub(lambda m: f'<span class="k-kw">{m.group(0)}</span>', h)
+        h = re.sub(r"(?<![A-Za-z_0-9#$])(-?\d+(?:\.\d+)?(?:E[-+]?\d+)?)", r'<span class="k-num">\1</span>', h)
+        if line.lstrip().startswith("&"):
+            h = f'<span class="k-meta">{escape(code)}</span>'
+        if sep:
+            h += f'<span class="k-com">{escape(sep + comment)}</span>'
+        out.append(h)
+    return Markup("\n".join(out))
+
+
+def filter_jobs(jobs: list[dict], state=None, kind=None, verdict=None, q=None, sort="created", desc=True) -> list[dict]:
+    out = []
+    ql = (q or "").lower().strip()
+    for j in jobs:
+        if state and j.get("state") != state:
+            continue
+        if kind and j.get("kind") != kind:
+            continue
+        if verdict:
+            v = j.get("verdict") or ("feasible" if j.get("feasible") else ("infeasible" if j.get("feasible") is False else ""))
+            if v != verdict:
+                continue
+        if ql and ql not in str(j.get("motion", "")).lower() and ql not in j["id"]:
+            continue
+        out.append(j)
+    keys = {"created": lambda j: j.get("created") or 0, "motion": lambda j: str(j.get("motion", "")),
+            "margin": lambda j: j.get("min_margin") if isinstance(j.get("min_margin"), (int, float)) else -1e9,
+            "verdict": lambda j: str(j.get("verdict") or ""), "state": lambda j: str(j.get("state", "")),
+            "kind": lambda j: str(j.get("kind", ""))}
+    out.sort(key=keys.get(sort, keys["created"]), reverse=bool(desc))
+    return out
+
+
+def _points(pj: dict) -> list[tuple[str, float, float, str]]:
+    """Fixture points of a placement JSON (one robot or two): (label, x, y, robot)."""
+    pts = []
+    if isinstance(pj.get("fixture_point"), list):
+        pts.append(("fixture", float(pj["fixture_point"][0]), float(pj["fixture_point"][1]), str(pj.get("robot", ""))))
+    for k, a in enumerate(pj.get("alternatives") or []):
+        fp = a.get("fixture_point")
+        if isinstance(fp, list):
+            pts.append((f"alternative {k + 1}", float(fp[0]), float(fp[1]), str(a.get("robot", ""))))
+    return pts
+
+
+def field_svg(plan: dict, pj: dict) -> Markup:
+    """The plan of the clamping field: slot crossings (hover: coordinates), robots, the fixture."""
+    L, W = plan["length"], plan["width"]
+    s = 900.0 / max(L, 1e-9)
+    pad = 30.0
+    h = W * s + 2 * pad
+
+    def X(x):
+        return pad + x * s
+
+    def Y(y):
+        return pad + (W - y) * s
+
+    el = [f'<svg class="field" viewBox="0 0 {900 + 2 * pad:.0f} {h:.0f}" role="img" aria-label="plan of the clamping field">',
+          f'<rect x="{X(0):.1f}" y="{Y(W):.1f}" width="{L * s:.1f}" height="{W * s:.1f}" class="field-plate"/>']
+    px, py = plan["pitch"]
+    for i, x in enumerate(plan["xs"]):
+        for j, y in enumerate(plan["ys"]):
+            el.append(f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="3" class="slot" data-k="{i},{j}">'
+                      f'<title>slot crossing ({i}, {j}): x = {x:.3f} m, y = {y:.3f} m</title></circle>')
+    for r in plan["robots"]:
+        x, y = r["xy"]
+        el.append(f'<g class="robot"><circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="14"/><text x="{X(x):.1f}" y="{Y(y) + 30:.1f}" '
+                  f'text-anchor="middle">{escape(r["name"])}</text><title>{escape(r["name"])} base: x = {x:.3f} m, y = {y:.3f} m</title></g>')
+    pts = _points(pj)
+    for n, (label, x, y, robot) in enumerate(reversed(pts)):
+        best = n == len(pts) - 1
+        cls = "fixture best" if best else "fixture alt"
+        el.append(f'<g class="{cls}"><rect x="{X(x) - 9:.1f}" y="{Y(y) - 9:.1f}" width="18" height="18"/>'
+                  f'<title>{escape(label)} on {escape(robot)}: x = {x:.3f} m, y = {y:.3f} m '
+                  f'(slot index {(x - plan["offset"][0]) / px:.2f}, {(y - plan["offset"][1]) / py:.2f})</title></g>')
+    el.append(f'<text x="{pad:.0f}" y="{h - 6:.0f}" class="axis">x (cell) to the right, 0 .. {L:g} m; '
+              f'y up, 0 .. {W:g} m; slot pitch {px:g} x {py:g} m</text>')
+    el.append("</svg>")
+    return Markup("".join(el))
+
+
+def margin_svg(pj: dict) -> Markup | None:
+    """The capacity margin along the load path (each step's margin), the safety line marked."""
+    path = pj.get("path") or []
+    ms = [p.get("margin") for p in path if isinstance(p, dict)]
+    ms = [float(m) for m in ms if isinstance(m, (int, float)) and math.isfinite(m)]
+    if len(ms) < 2:
+        return None
+    w, h, pad = 640.0, 220.0, 40.0
+    safety = float(pj.get("safety") or 1.0)
+    lo, hi = min(min(ms), safety) * 0.95, max(max(ms), safety) * 1.05
+    n = len(ms) - 1
+
+    def X(i):
+        return pad + (w - 2 * pad) * i / n
+
+    def Y(v):
+        return h - pad - (h - 2 * pad) * (v - lo) / (hi - lo if hi > lo else 1)
+
+    pts = " ".join(f"{X(i):.1f},{Y(v):.1f}" for i, v in enumerate(ms))
+    step = float(pj.get("step") or 0.001)
+    el = [f'<svg class="plot" viewBox="0 0 {w:.0f} {h:.0f}" role="img" aria-label="margin along the load path">',
+          f'<line x1="{pad}" y1="{Y(safety):.1f}" x2="{w - pad}" y2="{Y(safety):.1f}" class="safety"/>',
+          f'<text x="{w - pad:.0f}" y="{Y(safety) - 4:.1f}" text-anchor="end" class="axis">required {safety:g}</text>',
+          f'<polyline points="{pts}" class="margin-line"/>',
+          f'<line x1="{pad}" y1="{h - pad}" x2="{w - pad}" y2="{h - pad}" class="ax"/>',
+          f'<line x1="{pad}" y1="{pad}" x2="{pad}" y2="{h - pad}" class="ax"/>',
+          f'<text x="{pad}" y="{h - 12}" class="axis">0 m</text>',
+          f'<text x="{w - pad}" y="{h - 12}" text-anchor="end" class="axis">{n * step * 100:.1f} cm along the load path ({n + 1} steps)</text>',
+          f'<text x="4" y="{Y(hi):.1f}" class="axis">{hi:.2f}</text><text x="4" y="{Y(lo):.1f}" class="axis">{lo:.2f}</text>']
+    for i in range(0, n + 1, max(1, n // 20)):
+        el.append(f'<circle cx="{X(i):.1f}" cy="{Y(ms[i]):.1f}" r="3" class="mpt"><title>{i * step * 1000:.0f} mm: margin {ms[i]:.3f}</title></circle>')
+    el.append("</svg>")
+    return Markup("".join(el))

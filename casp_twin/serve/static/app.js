@@ -1,0 +1,52 @@
+// casp serve: live progress (server-sent events), the compare picker, the YAML download.
+(function () {
+  "use strict";
+  function text(el, s) { el.textContent = s; }
+  var box = document.getElementById("progress");
+  if (box && window.EventSource) {
+    var id = box.getAttribute("data-job");
+    var list = document.getElementById("progress-lines");
+    var fill = document.getElementById("progress-fill");
+    var es = new EventSource("/api/jobs/" + encodeURIComponent(id) + "/events");
+    var seen = 0;
+    es.addEventListener("progress", function (ev) {
+      var d = JSON.parse(ev.data);
+      seen += 1;
+      if (seen > list.children.length) { var li = document.createElement("li"); text(li, d.msg); list.appendChild(li); list.scrollTop = list.scrollHeight; }
+      var m = /\[(\d+)\/(\d+)\]/.exec(d.msg || "");
+      var pc = /(\d+(?:\.\d+)?) ?%/.exec(d.msg || "");
+      if (m) { fill.style.width = Math.round(100 * (+m[1] - 0.5) / +m[2]) + "%"; }
+      else if (pc) { fill.style.width = Math.min(99, +pc[1]) + "%"; }
+    });
+    es.addEventListener("state", function (ev) {
+      var d = JSON.parse(ev.data); var st = document.getElementById("job-state"); if (st) { text(st, d.state); }
+    });
+    es.addEventListener("end", function () { es.close(); window.location.reload(); });
+  }
+  var boxes = document.querySelectorAll("input.cmp");
+  if (boxes.length) {
+    var btn = document.getElementById("compare-btn");
+    var picked = [];
+    boxes.forEach(function (b) {
+      b.addEventListener("change", function () {
+        picked = Array.prototype.filter.call(boxes, function (x) { return x.checked; }).map(function (x) { return x.value; });
+        btn.disabled = picked.length !== 2;
+        document.getElementById("cmp-a").value = picked[0] || "";
+        document.getElementById("cmp-b").value = picked[1] || "";
+      });
+    });
+  }
+  document.addEventListener("click", function (ev) {
+    var b = ev.target.closest && ev.target.closest("#btn-download");
+    if (!b) { return; }
+    ev.preventDefault();
+    var form = document.getElementById("motion-form");
+    fetch(b.getAttribute("data-url"), { method: "POST", body: new FormData(form), credentials: "same-origin" }).then(function (r) {
+      if (!r.ok) { return r.json().then(function (j) { alert(j.error); }); }
+      var name = (form.elements["name"].value || "motion").replace(/[^A-Za-z0-9_.-]+/g, "_") + ".yaml";
+      return r.blob().then(function (blob) {
+        var a = document.createElement("a"); a.href = URL.createObjectURL(blob); a.download = name; document.body.appendChild(a); a.click(); a.remove();
+      });
+    });
+  });
+})();
