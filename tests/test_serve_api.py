@@ -1,0 +1,328 @@
+"""casp serve's JSON API and pages through FastAPI's test client (no browser, no real placement:
+the job runner's own test kinds stand in for the long jobs; tests/test_serve_e2e.py runs them)."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from casp_twin import cli  # noqa: E402
+from casp_twin.models.motion import load_motion  # noqa: E402
+from casp_twin.serve import actions, check_bind, forms, is_loopback  # noqa: E402
+from casp_twin.serve.app import create_app  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "scenes" / "motions" / "tensile_25kN.yaml"
+TOKEN = "t0ken-for-the-tests-0123456789"
+
+
+@pytest.fixture()
+def client(tmp_path):
+    app = create_app(tmp_path / "ws", allow_test_kinds=True, max_queued=3)
+    with TestClient(app) as c:
+        c.app_ = app
+        yield c
+
+
+def _wait(c, jid, states=("done", "failed", "cancelled", "interrupted"), timeout=30.0):
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        j = c.get(f"/api/jobs/{jid}").json()
+        if j["state"] in states:
+            return j
+        time.sleep(0.05)
+    raise AssertionError(f"job {jid} still {j['state']}")
+
+
+def _cli_message(tmp_path, data) -> str:
+    """The CLI's one line for a motion file of ``data`` (after the file name)."""
+    p = tmp_path / "m.yaml"
+    p.write_text(actions.motion_yaml(data), encoding="utf-8")
+    import contextlib
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = cli.main(["place", "--cell", str(ROOT / "scenes" / "dual_cell.yaml"), "--motion", str(p)])
+    assert rc == 2
+    line = err.getvalue().strip()
+    return line.split(f"{p}: ", 1)[1]
+
+
+def test_validate_the_case_study_and_its_numbers(client):
+    r = client.post("/api/validate", json={"yaml": CASE.read_text(encoding="utf-8")})
+    assert r.status_code == 200
+    m = load_motion(CASE)
+    assert r.json() == {"ok": True, "name": "tensile_25kN", "two_robot": None, "load_paths": 1, "duration_s": pytest.approx(m.duration)}
+    assert m.duration == pytest.approx(0.10 / (5e-3 / 60))  # 10 cm at 5 mm/min: 1200 s
+
+
+@pytest.mark.parametrize(("path", "value", "field"), [
+    (("load_paths", 0, "velocity"), "5 parsecs", "lp-0-speed"),
+    (("start", "z_m"), 0.5, "start"),  # below the fixture top
+    (("load_paths", 0, "termination", 1, 0, "value"), "0 cm", "lp-0-t-1-0"),
+    (("fixture", "footprint_m"), [0.3, -1], "fixture_footprint"),
+])
+def test_a_bad_field_gets_the_clis_message_at_its_field(client, tmp_path, path, value, field):
+    data = actions.example_dict("tensile_25kN")
+    d = data
+    for k in path[:-1]:
+        d = d[k]
+    d[path[-1]] = value
+    r = client.post("/api/validate", json={"motion": data})
+    assert r.status_code == 422
+    body = r.json()
+    assert body["ok"] is False and body["field"] == field
+    assert body["error"] == "motion: " + _cli_message(tmp_path, data)
+
+
+def test_the_form_shows_the_error_at_its_field_and_the_fixed_form_is_valid(client):
+    view_fields = {"name": "case", "z_m": "1.3", "fixture_length": "0.3", "fixture_width": "0.2", "fixture_height": "0.95",
+                   "material": "steel", "specimen_length_m": "0.2", "specimen_diameter_m": "0.008",
+                   "lp-0-kind": "force", "lp-0-a": "-90", "lp-0-b": "0", "lp-0-c": "180", "lp-0-fx": "0", "lp-0-fy": "0",
+                   "lp-0-fz": "-25000", "lp-0-travel_kind": "linear", "lp-0-speed": "5", "lp-0-speed_unit": "mm/s",
+                   "lp-0-travel": "10", "lp-0-travel_unit": "cm", "lp-0-dx": "0", "lp-0-dy": "0", "lp-0-dz": "-1",
+                   "lp-0-t-0-0-type": "distance", "lp-0-t-0-0-value": "20 cm", "op": "validate"}
+    r = client.post("/ui/form", data=view_fields)
+    assert r.status_code == 200
+    assert ('data-field="lp-0-t-0-0">motion: load_paths[0].termination[0][0].value is beyond the load path&#39;s length '
+            '(100 mm): this criterion can never fire, got &#34;20 cm&#34;</div>') in r.text
+    assert r.text.count("field-error") == 1
+    view_fields["lp-0-t-0-0-value"] = "10 cm"
+    r = client.post("/ui/form", data=view_fields)
+    assert "field-error" not in r.text and "valid: ready" in r.text
+    d = forms.form_to_motion(view_fields)
+    assert actions.validate_motion(d).load_paths[0].velocity == pytest.approx(5e-3)
+
+
+def test_every_example_round_trips_through_the_form_and_the_yaml_download(client):
+    for name in actions.examples():
+        data = actions.example_dict(name)
+        form = _form_of(forms.motion_view(data))
+        again = forms.form_to_motion(form)
+        a, b = actions.validate_motion(data), actions.validate_motion(again)
+        assert (a.name, a.start_z, a.fixture, len(a.load_paths)) == (b.name, b.start_z, b.fixture, len(b.load_paths)), name
+        for la, lb in zip(a.load_paths, b.load_paths, strict=True):
+            assert la.termination == lb.termination and la.velocity == lb.velocity and la.length == lb.length, name
+        r = client.post("/api/motion.yaml", json={"motion": again})
+        assert r.status_code == 200 and r.headers["content-disposition"].endswith('.yaml"')
+        p = Path(client.app_.state.ws.root) / f"{name}.yaml"
+        p.write_text(r.text, encoding="utf-8")
+        assert load_motion(p).name == a.name  # casp reads the download unchanged
+        assert actions.parse_motion_yaml(r.text) == again
+
+
+def _form_of(v: dict) -> dict[str, str]:
+    """The fields a browser posts for a form rendered from ``v`` (tests the template's names)."""
+    f = {"name": v["name"], "description": v["description"], "start_kind": v["start_kind"], "z_m": str(v["z_m"]),
+         "z_lo": str(v["z_lo"]), "z_hi": str(v["z_hi"]), "fixture_on": "on" if v["fixture_on"] else "off",
+         "fixture_name": v["fixture_name"], "fixture_length": str(v["fixture_length"]), "fixture_width": str(v["fixture_width"]),
+         "fixture_height": str(v["fixture_height"]), "material": v["material"], "specimen_length_m": str(v["specimen_length_m"]),
+         "specimen_diameter_m": str(v["specimen_diameter_m"]), "two_robot": v["two_robot"]}
+    for i, p in enumerate(v["paths"]):
+        q = f"lp-{i}-"
+        f.update({q + "name": p["name"], q + "robot": p["robot"], q + "kind": p["kind"], q + "travel_kind": p["travel_kind"],
+                  q + "speed": str(p["speed"]), q + "speed_unit": p["speed_unit"], q + "travel": str(p["travel"]),
+                  q + "travel_unit": p["travel_unit"]})
+        for k, key in enumerate("abc"):
+            f[q + key] = str(p["abc"][k])
+        for k, key in enumerate(("fx", "fy", "fz")):
+            f[q + key] = str(p["f"][k])
+        for k, key in enumerate(("ta", "tb", "tc")):
+            f[q + key] = str(p["t"][k])
+        for k, key in enumerate(("dx", "dy", "dz")):
+            f[q + key] = str(p["dir"][k])
+        for s, cs in enumerate(p["sets"]):
+            for c, cr in enumerate(cs):
+                for key, val in cr.items():
+                    f[f"{q}t-{s}-{c}-{key}"] = str(val)
+    return f
+
+
+def test_the_form_page_renders_every_example_and_the_blank_form(client):
+    assert client.get("/new").status_code == 200
+    for name in actions.examples():
+        r = client.get(f"/new?example={name}")
+        assert r.status_code == 200 and 'id="motion-form"' in r.text
+    r = client.get("/new?example=tension_torsion")
+    n_sets = sum(len(lp["termination"]) for lp in actions.example_dict("tension_torsion")["load_paths"])
+    n_paths = len(actions.example_dict("tension_torsion")["load_paths"])
+    assert r.text.count('<div class="or">OR</div>') == n_sets - n_paths  # between the sets of each path
+
+
+def test_upload_is_bounded_and_parsed_by_the_clis_rules(client):
+    r = client.post("/ui/upload", files={"file": ("case.yaml", CASE.read_bytes(), "text/yaml")})
+    assert r.status_code == 200 and 'value="tensile_25kN"' in r.text
+    r = client.post("/ui/upload", files={"file": ("dup.yaml", b"name: a\nname: b\n", "text/yaml")})
+    assert r.status_code == 422 and "dup.yaml" in r.text and "duplicate" in r.text.lower()
+    r = client.post("/ui/upload", files={"file": ("big.yaml", b"#" * (actions.MAX_MOTION_BYTES + 10), "text/yaml")})
+    assert r.status_code == 422 and "big.yaml: larger than 1 MB; not a motion file" in r.text
+    r = client.post("/ui/upload", files={"file": ("huge.yaml", b"#" * (2 * actions.MAX_MOTION_BYTES), "text/yaml")})
+    assert r.status_code == 413  # refused before the body is read
+    r = client.post("/api/validate", content=b"x" * (actions.MAX_MOTION_BYTES + 100_000), headers={"content-type": "application/json"})
+    assert r.status_code == 413 and "at most" in r.json()["error"]
+    r = client.post("/api/validate", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["error"] == "the request body must be JSON"
+    r = client.post("/api/validate", json={"yaml": "a: &x [*x]\n" + "b: [" * 2000})
+    assert r.status_code == 422 and "Traceback" not in r.text
+
+
+def test_a_job_runs_in_a_worker_process_with_progress_by_sse_and_its_files(client):
+    runner = client.app_.state.runner
+    job = runner.submit("sleep", "name: x\n", "sleepy", {"seconds": 0.5})
+    with client.stream("GET", f"/api/jobs/{job['id']}/events") as st:
+        text = "".join(st.iter_text())
+    assert "event: progress" in text and '"step 5/5"' in text and '"state": "done"' in text and text.rstrip().endswith("data: {}")
+    j = _wait(client, job["id"])
+    assert j["state"] == "done" and j["verdict"] == "GO" and j["returncode"] == 0
+    assert j["pid"] != os.getpid()
+    r = client.get(f"/api/jobs/{job['id']}/progress?offset=0").json()
+    assert [ln["msg"] for ln in r["lines"]][-1] == "finished"
+
+
+def test_cancel_terminates_the_workers_process_group(client):
+    runner = client.app_.state.runner
+    job = runner.submit("sleep", "name: x\n", "long", {"seconds": 60})
+    j = _wait(client, job["id"], ("running",))
+    pid = j["pid"]
+    r = client.post(f"/api/jobs/{job['id']}/cancel")
+    assert r.status_code == 200 and r.json()["state"] == "cancelled"
+    time.sleep(0.2)
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    r = client.post(f"/api/jobs/{job['id']}/rerun")
+    assert r.status_code == 202 and r.json()["rerun_of"] == job["id"]
+    client.post(f"/api/jobs/{r.json()['id']}/cancel")
+
+
+def test_a_crashing_worker_is_a_failed_job_with_its_reason(client):
+    job = client.app_.state.runner.submit("crash", "name: x\n", "crash", {})
+    j = _wait(client, job["id"])
+    assert j["state"] == "failed" and "a crash on purpose" in j["error"]
+
+
+def test_more_work_than_the_bounds_allow_is_refused_with_a_clear_error(tmp_path):
+    app = create_app(tmp_path / "ws", max_queued=2, start_runner=False)
+    with TestClient(app) as c:
+        for _ in range(2):
+            assert c.post("/api/jobs", json={"example": "tensile_25kN"}).status_code == 202
+        r = c.post("/api/jobs", json={"example": "tensile_25kN"})
+        assert r.status_code == 429 and "the queue is full: 2 jobs wait (at most 2" in r.json()["error"]
+        r = c.post("/api/jobs", json={"example": "tensile_25kN", "kind": "sleep"})
+        assert r.status_code == 422 and "kind must be one of dryrun, place" in r.json()["error"]
+        r = c.post("/api/jobs", json={"example": "tensile_25kN", "options": {"seed": -1}})
+        assert r.status_code == 422 and "options.seed" in r.json()["error"]
+        jobs = c.get("/api/jobs").json()
+        assert [j["state"] for j in jobs] == ["queued", "queued"] and jobs[0]["motion"] == "tensile_25kN"
+        assert c.get("/api/jobs?state=done").json() == []
+
+
+def test_file_paths_stay_inside_the_run(client, tmp_path):
+    job = client.app_.state.runner.submit("sleep", "name: x\n", "files", {"seconds": 0.1})
+    _wait(client, job["id"])
+    ws = client.app_.state.ws
+    out = ws.out_dir(job["id"])
+    out.mkdir(exist_ok=True)
+    (out / "report.md").write_text("# a report\n", encoding="utf-8")
+    secret = tmp_path / "secret.txt"
+    secret.write_text("secret", encoding="utf-8")
+    (out / "link.txt").symlink_to(secret)
+    jid = job["id"]
+    assert client.get(f"/api/jobs/{jid}/files/report.md").text == "# a report\n"
+    for name in ("..%2Fjob.json", "link.txt", ".casp-run.json", "%2Fetc%2Fpasswd", "%2E%2E", "a%00b", "..%5Cjob.json"):
+        r = client.get(f"/api/jobs/{jid}/files/{name}")
+        assert r.status_code in (404, 422) and "secret" not in r.text and '"state"' not in r.text, name
+    assert [f["name"] for f in client.get(f"/api/jobs/{jid}/files").json()] == ["report.md"]
+    for bad in ("../../etc", "20261222-000000-zzzzzz", "x" * 300):
+        assert client.get(f"/api/jobs/{bad}").status_code == 404
+    z = zipfile.ZipFile(io.BytesIO(client.get(f"/api/jobs/{jid}/zip").content))
+    assert sorted(z.namelist()) == ["motion.yaml", "report.md"]
+
+
+def test_user_strings_are_data_in_every_page(client):
+    evil = "<img src=x onerror=alert(1)>"
+    data = actions.example_dict("tensile_25kN")
+    data["name"] = evil
+    data["description"] = "**bold** <script>alert(2)</script>"
+    data["load_paths"][0]["name"] = "<b>pull</b>"
+    r = client.post("/ui/form", data={**_form_of(forms.motion_view(data)), "op": "validate"})
+    assert evil not in r.text and "&lt;img src=x onerror=alert(1)&gt;" in r.text and "<b>pull</b>" not in r.text
+    job = client.app_.state.runner.submit("sleep", actions.motion_yaml(data), evil, {"seconds": 0.1})
+    _wait(client, job["id"])
+    out = client.app_.state.ws.out_dir(job["id"])
+    out.mkdir(exist_ok=True)
+    (out / "report.md").write_text(f"# {evil}\n\n<script>alert(3)</script>\n", encoding="utf-8")
+    for page in ("/", f"/jobs/{job['id']}", f"/compare?a={job['id']}&b={job['id']}"):
+        html = client.get(page).text
+        assert evil not in html and "<script>alert" not in html, page
+    zipname = client.get(f"/api/jobs/{job['id']}/zip").headers["content-disposition"]
+    assert "<" not in zipname and '"' not in zipname.split('filename="')[1][:-1]
+
+
+def test_a_token_guards_every_request_and_is_never_shown(tmp_path):
+    app = create_app(tmp_path / "ws", token=TOKEN, start_runner=False)
+    with TestClient(app) as c:
+        for path in ("/", "/api/jobs", "/docs", "/openapi.json", "/static/htmx.min.js"):
+            r = c.get(path)
+            assert r.status_code == 401 and TOKEN not in r.text, path
+        assert c.get("/api/jobs", headers={"Authorization": "Bearer " + TOKEN[:-1] + "x"}).status_code == 401
+        assert c.get("/api/jobs", headers={"Authorization": "Bearer " + TOKEN}).status_code == 200
+        r = c.get(f"/?token={TOKEN}", follow_redirects=False)
+        assert r.status_code == 303 and TOKEN not in r.headers["location"]
+        r = c.get("/")  # the cookie of the redirect
+        assert r.status_code == 200 and TOKEN not in r.text
+
+
+def test_binding_beyond_loopback_needs_a_token(capsys, tmp_path):
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost") and not is_loopback("0.0.0.0")
+    assert cli.main(["serve", "--host", "0.0.0.0", "--workspace", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err
+    assert "--host 0.0.0.0: binding to an address other than loopback needs --token or --token-file" in err
+    assert cli.main(["serve", "--host", "0.0.0.0", "--token", "short"]) == 2
+    assert "--token must be at least 16" in capsys.readouterr().err and "short" not in err
+    check_bind("192.168.1.5", TOKEN)  # with a token: allowed
+
+
+def test_the_openapi_page_lists_every_action(client):
+    spec = client.get("/openapi.json").json()
+    paths = set(spec["paths"])
+    for p in ("/api/validate", "/api/place", "/api/jobs", "/api/jobs/{jid}", "/api/jobs/{jid}/events", "/api/jobs/{jid}/cancel",
+              "/api/jobs/{jid}/rerun", "/api/jobs/{jid}/files/{name}", "/api/jobs/{jid}/zip", "/api/jobs/{jid}/placement",
+              "/api/motion.yaml", "/api/examples"):
+        assert p in paths, p
+    assert client.get("/docs").status_code == 200
+
+
+def test_the_pages_load_no_asset_from_the_network(client):
+    for page in ("/", "/new", "/new?example=tensile_60kN_shared"):
+        html = client.get(page).text
+        assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html, page
+    assert client.get("/static/htmx.min.js").status_code == 200
+
+
+def test_the_placement_page_draws_the_field_and_the_margin(client):
+    """A placement result (as casp place --json writes it) on the job page: the plan, the plot."""
+    job = client.app_.state.runner.submit("sleep", CASE.read_text(encoding="utf-8"), "tensile_25kN", {"seconds": 0.1})
+    _wait(client, job["id"])
+    out = client.app_.state.ws.out_dir(job["id"])
+    out.mkdir(exist_ok=True)
+    pj = {"feasible": True, "robot": "robot_2", "min_margin": 1.302, "limiting_joint": 3, "fixture_point": [5.24, 0.95],
+          "fixture_yaw_deg": -90.0, "safety": 1.0, "step": 0.001, "message": "feasible",
+          "path": [{"margin": 1.30 + 0.001 * i} for i in range(101)], "alternatives": [{"robot": "robot_1", "fixture_point": [1.76, 0.95]}]}
+    (out / "placement.json").write_text(json.dumps(pj), encoding="utf-8")
+    html = client.get(f"/jobs/{job['id']}").text
+    cell = actions.load_cell()
+    n_slots = len(actions.cell_plan(cell)["xs"]) * len(actions.cell_plan(cell)["ys"])
+    assert html.count('class="slot"') == n_slots
+    assert "fixture on robot_2: x = 5.240 m, y = 0.950 m" in html and "limited by joint <b>A3</b>" in html
+    assert 'class="margin-line"' in html and "10.0 cm along the load path (101 steps)" in html
