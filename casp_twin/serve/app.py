@@ -290,6 +290,10 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
     def page(request: Request, name: str, status: int = 200, **ctx):
         return templates.TemplateResponse(request, name, {"plan": plan, **ctx}, status_code=status)
 
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon():
+        return FileResponse(HERE / "static" / "favicon.svg", media_type="image/svg+xml")
+
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def page_runs(request: Request, state: str | None = None, kind: str | None = None, verdict: str | None = None,
                   q: str | None = None, sort: str = "created", desc: bool = True):
@@ -437,7 +441,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         if "placement.json" in names:
             pj = json.loads(ws.file(jid, "placement.json").read_text(encoding="utf-8"))
             ctx["placement"] = pj
-            ctx["field_svg"] = render.field_svg(plan, pj)
+            ctx["field_svg"] = render.field_svg(plan, pj, _footprint(jid))
             ctx["margin_svg"] = render.margin_svg(pj)
         if "report.md" in names:
             ctx["report_html"] = render.markdown(ws.file(jid, "report.md").read_text(encoding="utf-8"))
@@ -446,6 +450,13 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         ctx["names"] = names
         ctx["progress"] = ws.progress(jid, 0)[0][-200:]
         return page(request, "job.html", **ctx)
+
+    def _footprint(jid: str):
+        try:
+            fx = actions.parse_motion_yaml((ws.job_dir(jid) / "motion.yaml").read_text(encoding="utf-8")).get("fixture") or {}
+            return tuple(float(v) for v in fx["footprint_m"][:2])
+        except (InputError, OSError, KeyError, TypeError, ValueError, AttributeError):
+            return None
 
     @app.get("/compare", response_class=HTMLResponse, include_in_schema=False)
     def page_compare(request: Request, a: str, b: str):

@@ -81,20 +81,24 @@ def _points(pj: dict) -> list[tuple[str, float, float, str]]:
     return pts
 
 
-def field_svg(plan: dict, pj: dict) -> Markup:
-    """The plan of the clamping field: slot crossings (hover: coordinates), robots, the fixture."""
+def field_svg(plan: dict, pj: dict, footprint: tuple[float, float] | None = None) -> Markup:
+    """The plan of the clamping field from above (cell frame, to scale): the slot crossings
+    (hover: their index and coordinates), the robots' bases, the chosen fixture (its footprint,
+    turned by the placement's yaw) and the alternatives."""
     L, W = plan["length"], plan["width"]
-    s = 900.0 / max(L, 1e-9)
-    pad = 30.0
-    h = W * s + 2 * pad
+    xs = [0.0, L] + [r["xy"][0] for r in plan["robots"]]
+    ys = [0.0, W] + [r["xy"][1] for r in plan["robots"]]
+    x0, x1, y0, y1 = min(xs) - 0.4, max(xs) + 0.4, min(ys) - 0.5, max(ys) + 0.4
+    s = 1000.0 / (x1 - x0)
+    w, h = 1000.0, (y1 - y0) * s + 24
 
     def X(x):
-        return pad + x * s
+        return (x - x0) * s
 
     def Y(y):
-        return pad + (W - y) * s
+        return (y1 - y) * s
 
-    el = [f'<svg class="field" viewBox="0 0 {900 + 2 * pad:.0f} {h:.0f}" role="img" aria-label="plan of the clamping field">',
+    el = [f'<svg class="field" viewBox="0 0 {w:.0f} {h:.0f}" role="img" aria-label="plan of the clamping field">',
           f'<rect x="{X(0):.1f}" y="{Y(W):.1f}" width="{L * s:.1f}" height="{W * s:.1f}" class="field-plate"/>']
     px, py = plan["pitch"]
     for i, x in enumerate(plan["xs"]):
@@ -103,17 +107,21 @@ def field_svg(plan: dict, pj: dict) -> Markup:
                       f'<title>slot crossing ({i}, {j}): x = {x:.3f} m, y = {y:.3f} m</title></circle>')
     for r in plan["robots"]:
         x, y = r["xy"]
-        el.append(f'<g class="robot"><circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="14"/><text x="{X(x):.1f}" y="{Y(y) + 30:.1f}" '
+        el.append(f'<g class="robot"><circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="16"/><text x="{X(x):.1f}" y="{Y(y) + 34:.1f}" '
                   f'text-anchor="middle">{escape(r["name"])}</text><title>{escape(r["name"])} base: x = {x:.3f} m, y = {y:.3f} m</title></g>')
+    fl, fw = footprint if footprint else (0.2, 0.2)
     pts = _points(pj)
-    for n, (label, x, y, robot) in enumerate(reversed(pts)):
-        best = n == len(pts) - 1
-        cls = "fixture best" if best else "fixture alt"
-        el.append(f'<g class="{cls}"><rect x="{X(x) - 9:.1f}" y="{Y(y) - 9:.1f}" width="18" height="18"/>'
+    yaws = [pj.get("fixture_yaw_deg")] + [a.get("fixture_yaw_deg") for a in pj.get("alternatives") or []]
+    for n in range(len(pts) - 1, -1, -1):  # the chosen one last (on top)
+        label, x, y, robot = pts[n]
+        yaw = yaws[n] if n < len(yaws) and isinstance(yaws[n], (int, float)) else 0.0
+        cls = "fixture best" if n == 0 else "fixture alt"
+        el.append(f'<g class="{cls}"><rect x="{X(x) - fl * s / 2:.1f}" y="{Y(y) - fw * s / 2:.1f}" width="{fl * s:.1f}" '
+                  f'height="{fw * s:.1f}" transform="rotate({-float(yaw):.2f} {X(x):.1f} {Y(y):.1f})"/>'
                   f'<title>{escape(label)} on {escape(robot)}: x = {x:.3f} m, y = {y:.3f} m '
                   f'(slot index {(x - plan["offset"][0]) / px:.2f}, {(y - plan["offset"][1]) / py:.2f})</title></g>')
-    el.append(f'<text x="{pad:.0f}" y="{h - 6:.0f}" class="axis">x (cell) to the right, 0 .. {L:g} m; '
-              f'y up, 0 .. {W:g} m; slot pitch {px:g} x {py:g} m</text>')
+    el.append(f'<text x="6" y="{h - 6:.0f}" class="axis">cell frame, to scale: x to the right (field 0 .. {L:g} m), '
+              f'y up (0 .. {W:g} m); slot pitch {px:g} x {py:g} m</text>')
     el.append("</svg>")
     return Markup("".join(el))
 

@@ -36,6 +36,14 @@
       });
     });
   }
+  var readout = document.getElementById("field-readout");
+  if (readout) {
+    document.querySelectorAll("svg.field circle.slot, svg.field g").forEach(function (el) {
+      el.addEventListener("mouseenter", function () {
+        var t = el.querySelector("title"); if (t) { text(readout, t.textContent); }
+      });
+    });
+  }
   document.addEventListener("click", function (ev) {
     var b = ev.target.closest && ev.target.closest("#btn-download");
     if (!b) { return; }
