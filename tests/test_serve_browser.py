@@ -64,10 +64,10 @@ def server(tmp_path):
             p.kill()
 
 
-def _shot(page, name: str, tmp_path: Path) -> None:
+def _shot(page, name: str, tmp_path: Path, full_page: bool = True) -> None:
     d = ROOT / "docs" / "img" if os.environ.get("CASP_SCREENSHOTS") else tmp_path
     d.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(d / f"serve_{name}.png"), full_page=True)
+    page.screenshot(path=str(d / f"serve_{name}.png"), full_page=full_page)
 
 
 def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page, tmp_path):
@@ -152,8 +152,10 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
         page.wait_for_timeout(100)
     assert "phase: " in overlay.inner_text()
     page.wait_for_timeout(1000)
+    _shot(page, "result_preview", tmp_path, full_page=False)
     assert page.locator("pre.krl .k-kw").count() > 10
-    _shot(page, "result", tmp_path)
+    page.evaluate("window.scrollTo(0, 0)")
+    _shot(page, "result", tmp_path, full_page=False)
 
     page.goto(url + "/")
     assert page.locator("table.runs tbody tr").count() == 2
