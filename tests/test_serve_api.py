@@ -318,7 +318,7 @@ def test_the_placement_page_draws_the_field_and_the_margin(client):
     out.mkdir(exist_ok=True)
     pj = {"feasible": True, "robot": "robot_2", "min_margin": 1.302, "limiting_joint": 3, "fixture_point": [5.24, 0.95],
           "fixture_yaw_deg": -90.0, "safety": 1.0, "step": 0.001, "message": "feasible",
-          "path": [{"margin": 1.30 + 0.001 * i} for i in range(101)], "alternatives": [{"robot": "robot_1", "fixture_point": [1.76, 0.95]}]}
+          "path": [{"xyz": [0.0, 0.0, 1.3 + 0.001 * i], "margin": 1.30 + 0.001 * i} for i in range(101)], "alternatives": [{"robot": "robot_1", "fixture_point": [1.76, 0.95]}]}
     (out / "placement.json").write_text(json.dumps(pj), encoding="utf-8")
     html = client.get(f"/jobs/{job['id']}").text
     cell = actions.load_cell()
@@ -326,3 +326,65 @@ def test_the_placement_page_draws_the_field_and_the_margin(client):
     assert html.count('class="slot"') == n_slots
     assert "fixture on robot_2: x = 5.240 m, y = 0.950 m" in html and "limited by joint <b>A3</b>" in html
     assert 'class="margin-line"' in html and "10.0 cm along the load path (101 steps)" in html
+
+
+def test_a_suggestion_is_one_click_from_a_re_check(tmp_path):
+    app = create_app(tmp_path / "ws", start_runner=False)
+    with TestClient(app) as c:
+        job = c.post("/api/place", json={"example": "tensile_60kN"}).json()
+        out = app.state.ws.out_dir(job["id"])
+        out.mkdir()
+        sug = {"strategy": "reduce_load", "change": "reduce the load to 55 %", "z": 1.2, "abc_deg": [-90.0, 0.0, 180.0],
+               "min_margin": 1.0, "feasible": True, "load_scale": 0.55}
+        (out / "placement.json").write_text(json.dumps({"feasible": False, "message": "no placement", "suggestions": [sug]}))
+        html = c.get(f"/jobs/{job['id']}").text
+        assert "It does not fit" in html and "reduce the load to 55 %" in html and f"/ui/suggest/{job['id']}/0" in html
+        r = c.post(f"/ui/suggest/{job['id']}/0", follow_redirects=False)
+        assert r.status_code == 303
+        new = r.headers["location"].rsplit("/", 1)[1]
+        m = actions.parse_motion_yaml(c.get(f"/api/jobs/{new}/motion.yaml").text)
+        assert m["start"]["z_m"] == 1.2 and m["load_paths"][0]["force_N"] == [0, 0, -33000.0]
+        assert c.get(f"/api/jobs/{new}").json()["kind"] == "place"
+        assert c.post(f"/ui/suggest/{job['id']}/5").status_code == 422
+
+
+@pytest.mark.parametrize("motion", ["tensile_60kN", "tensile_60kN_shared", "beam_two_point"])
+def test_the_placement_page_of_each_kind_of_answer(tmp_path, motion):
+    """casp place --json answers (infeasible with suggestions; two robots shared; independent),
+    shaped as recorded from casp place, on the job page."""
+    app = create_app(tmp_path / "ws", start_runner=False)
+    with TestClient(app) as c:
+        job = c.post("/api/place", json={"example": motion}).json()
+        out = app.state.ws.out_dir(job["id"])
+        out.mkdir()
+        pj = _recorded_placement(motion)
+        (out / "placement.json").write_text(json.dumps(pj))
+        r = c.get(f"/jobs/{job['id']}")
+        assert r.status_code == 200
+        html = r.text
+        assert ("It fits" in html) == pj["feasible"]
+        if not pj["feasible"]:
+            assert html.count("Apply and check again") == len(pj["suggestions"]) > 0
+        for rb in pj.get("robots", []):
+            assert f"<td>{rb['robot']}</td><td>{rb['branch']}</td>" in html
+
+
+def _recorded_placement(motion: str) -> dict:
+    """The fields of casp place --json that the page reads, as casp place writes them."""
+    if motion == "tensile_60kN":
+        return {"motion": motion, "feasible": False, "safety": 1.0, "step": 0.001, "robot": None, "min_margin": None,
+                "limiting_joint": None, "fixture_point": None, "path": [{"xyz": [0, 0, 0], "margin": 0.555}] * 3, "alternatives": [],
+                "message": "infeasible: ...", "suggestions": [
+                    {"strategy": "orientation", "change": "the whole set-up re-oriented", "z": 1.3, "abc_deg": [0.0, 0.0, -90.0],
+                     "min_margin": 1.10, "feasible": True, "collision": "the start configuration comes closer than 0.02 m",
+                     "fixture_point": [0.85, 0.85]},
+                    {"strategy": "reduce_load", "change": "reduce the load", "z": 1.3, "abc_deg": [-90.0, 0.0, 180.0],
+                     "min_margin": 1.0, "feasible": True, "load_scale": 0.55}]}
+    robots = [{"robot": "robot_1", "branch": "front-up-flip", "min_margin": 1.34, "limiting_joint": 5,
+               "start_pose_cell": {"xyz": [2.875, 0.375, 1.3], "abc_deg": [-90.0, 0.0, 180.0]}},
+              {"robot": "robot_2", "branch": "front-up-flip", "min_margin": 1.36, "limiting_joint": 3,
+               "start_pose_cell": {"xyz": [3.875, 0.375, 1.3], "abc_deg": [-90.0, 0.0, 180.0]}}]
+    mode = "shared" if motion.endswith("shared") else "independent"
+    return {"motion": motion, "two_robot_mode": mode, "feasible": True, "safety": 1.0, "step": 0.001, "min_margin": 1.34,
+            "fixture_point": [3.375, 0.875], "fixture_yaw_deg": -90.0, "robots": robots, "alternatives": [],
+            "path": [{"step": i, "margin": 1.34 + 0.01 * i} for i in range(21)], "message": f"feasible {mode}", "suggestions": []}

@@ -167,8 +167,10 @@ def apply_suggestion(data: dict, sug: dict) -> dict:
         d["start"]["z_m"] = round(float(sug["z"]), 4)
     abc = sug.get("abc_deg")
     scale = sug.get("load_scale")
-    for lp in d.get("load_paths", []) if isinstance(d.get("load_paths"), list) else []:
-        if abc is not None:
+    paths = d.get("load_paths", []) if isinstance(d.get("load_paths"), list) else []
+    first = paths[0].get("orientation_abc_deg") if paths and isinstance(paths[0], dict) else None
+    for lp in paths:
+        if abc is not None and lp.get("orientation_abc_deg") == first:  # the start's orientation (load_paths[0]'s)
             lp["orientation_abc_deg"] = [round(float(v), 3) for v in abc]
         if scale is not None and math.isfinite(float(scale)):
             for key in ("force_N", "torque_Nm"):

@@ -444,7 +444,10 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
             ctx["field_svg"] = render.field_svg(plan, pj, _footprint(jid))
             ctx["margin_svg"] = render.margin_svg(pj)
         if "report.md" in names:
-            ctx["report_html"] = render.markdown(ws.file(jid, "report.md").read_text(encoding="utf-8"))
+            text = ws.file(jid, "report.md").read_text(encoding="utf-8")
+            ctx["report_html"] = render.markdown(text)
+            first = next((ln for ln in text.splitlines() if ln.startswith(("**GO**", "**NO-GO**"))), None)
+            ctx["verdict_html"] = render.markdown(first) if first else None
         ctx["krl"] = [(n, render.krl_html(ws.file(jid, n).read_text(encoding="utf-8", errors="replace")))
                       for n in sorted(names) if n.endswith((".src", ".dat"))]
         ctx["names"] = names

@@ -146,6 +146,8 @@ def margin_svg(pj: dict) -> Markup | None:
 
     pts = " ".join(f"{X(i):.1f},{Y(v):.1f}" for i, v in enumerate(ms))
     step = float(pj.get("step") or 0.001)
+    linear = pj.get("two_robot_mode") is None and all("xyz" in p for p in path[:1])
+    span = f"{n * step * 100:.1f} cm along the load path ({n + 1} steps)" if linear else f"along the load path ({n + 1} steps)"
     el = [f'<svg class="plot" viewBox="0 0 {w:.0f} {h:.0f}" role="img" aria-label="margin along the load path">',
           f'<line x1="{pad}" y1="{Y(safety):.1f}" x2="{w - pad}" y2="{Y(safety):.1f}" class="safety"/>',
           f'<text x="{w - pad:.0f}" y="{Y(safety) - 4:.1f}" text-anchor="end" class="axis">required {safety:g}</text>',
@@ -153,9 +155,9 @@ def margin_svg(pj: dict) -> Markup | None:
           f'<line x1="{pad}" y1="{h - pad}" x2="{w - pad}" y2="{h - pad}" class="ax"/>',
           f'<line x1="{pad}" y1="{pad}" x2="{pad}" y2="{h - pad}" class="ax"/>',
           f'<text x="{pad}" y="{h - 12}" class="axis">0 m</text>',
-          f'<text x="{w - pad}" y="{h - 12}" text-anchor="end" class="axis">{n * step * 100:.1f} cm along the load path ({n + 1} steps)</text>',
+          f'<text x="{w - pad}" y="{h - 12}" text-anchor="end" class="axis">{span}</text>',
           f'<text x="4" y="{Y(hi):.1f}" class="axis">{hi:.2f}</text><text x="4" y="{Y(lo):.1f}" class="axis">{lo:.2f}</text>']
     for i in range(0, n + 1, max(1, n // 20)):
-        el.append(f'<circle cx="{X(i):.1f}" cy="{Y(ms[i]):.1f}" r="3" class="mpt"><title>{i * step * 1000:.0f} mm: margin {ms[i]:.3f}</title></circle>')
+        el.append(f'<circle cx="{X(i):.1f}" cy="{Y(ms[i]):.1f}" r="3" class="mpt"><title>{f"{i * step * 1000:.0f} mm" if linear else f"step {i}"}: margin {ms[i]:.3f}</title></circle>')
     el.append("</svg>")
     return Markup("".join(el))
