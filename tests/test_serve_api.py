@@ -388,3 +388,42 @@ def _recorded_placement(motion: str) -> dict:
     return {"motion": motion, "two_robot_mode": mode, "feasible": True, "safety": 1.0, "step": 0.001, "min_margin": 1.34,
             "fixture_point": [3.375, 0.875], "fixture_yaw_deg": -90.0, "robots": robots, "alternatives": [],
             "path": [{"step": i, "margin": 1.34 + 0.01 * i} for i in range(21)], "message": f"feasible {mode}", "suggestions": []}
+
+
+# the CLI's hardening cases (tests/test_hardening.py), through the API: the same one line
+@pytest.mark.parametrize(
+    ("path", "value", "needle"),
+    [
+        (("load_paths", 0, "velocity"), "1e-300 mm/min", "load_paths[0].velocity must make the path last at most 8 h"),
+        (("load_paths", 0, "velocity"), "1e300 m/s", "load_paths[0].velocity must be <= 2 m/s"),
+        (("load_paths", 0, "force_N"), [0, 0, -1e308], "load_paths[0].force_N[2] must have |value| <= 1e+07 N"),
+        (("start", "z_m"), [1.0, 1e6], "start.z_m must have |z| <= 10 m"),
+        (("start", "z_m"), [1.0, 9.0], "start.z_m must be an interval at most 3 m wide"),
+        (("load_paths", 0, "direction"), [0, 0, 1e300], "direction[2] must have |value| <= 1e+06"),
+        (("name",), "bad\u202ename", "name"),
+        (("load_paths",), "many", "at most 8 load paths"),
+    ],
+)
+def test_the_clis_hardening_cases_through_the_api(client, tmp_path, path, value, needle):
+    data = actions.example_dict("tensile_25kN")
+    if value == "many":
+        data["load_paths"] = data["load_paths"] * 9
+    else:
+        node = data
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+    for body in ({"motion": data}, {"yaml": actions.motion_yaml(data)}):
+        r = client.post("/api/validate", json=body)
+        assert r.status_code == 422 and needle in r.json()["error"], r.json()
+        assert r.json()["error"] == "motion: " + _cli_message(tmp_path, data)
+        assert client.post("/api/jobs", json=body).status_code == 422  # no job for a bad motion
+
+
+def test_alias_bombs_and_recursive_aliases_are_refused_through_the_api(client):
+    lines = ['l0: &l0 ["x","x","x","x","x","x","x","x","x"]'] + [
+        f"l{k}: &l{k} [" + ",".join([f"*l{k - 1}"] * 9) + "]" for k in range(1, 9)]
+    r = client.post("/api/validate", json={"yaml": "\n".join(lines) + "\n"})
+    assert r.status_code == 422 and "expands to more than 100000 nodes" in r.json()["error"]
+    r = client.post("/api/validate", json={"yaml": "a: &a [1, *a]\n"})
+    assert r.status_code == 422 and "recursive alias" in r.json()["error"]

@@ -74,10 +74,18 @@ def _points(pj: dict) -> list[tuple[str, float, float, str]]:
     pts = []
     if isinstance(pj.get("fixture_point"), list):
         pts.append(("fixture", float(pj["fixture_point"][0]), float(pj["fixture_point"][1]), str(pj.get("robot", ""))))
+    elif isinstance((pj.get("closest") or {}).get("fixture_point"), list):  # infeasible: the closest miss
+        c = pj["closest"]
+        pts.append((f"closest (margin {c.get('min_margin') or 0:.3f}, not enough)", float(c["fixture_point"][0]),
+                    float(c["fixture_point"][1]), str(c.get("robot", ""))))
     for k, a in enumerate(pj.get("alternatives") or []):
         fp = a.get("fixture_point")
         if isinstance(fp, list):
             pts.append((f"alternative {k + 1}", float(fp[0]), float(fp[1]), str(a.get("robot", ""))))
+    for k, a in enumerate(pj.get("suggestions") or []):
+        fp = a.get("fixture_point")
+        if isinstance(fp, list):
+            pts.append((f"suggestion {k + 1} ({a.get('strategy', '')})", float(fp[0]), float(fp[1]), str(a.get("robot", ""))))
     return pts
 
 
@@ -111,11 +119,13 @@ def field_svg(plan: dict, pj: dict, footprint: tuple[float, float] | None = None
                   f'text-anchor="middle">{escape(r["name"])}</text><title>{escape(r["name"])} base: x = {x:.3f} m, y = {y:.3f} m</title></g>')
     fl, fw = footprint if footprint else (0.2, 0.2)
     pts = _points(pj)
-    yaws = [pj.get("fixture_yaw_deg")] + [a.get("fixture_yaw_deg") for a in pj.get("alternatives") or []]
+    first = pj if isinstance(pj.get("fixture_point"), list) else (pj.get("closest") or {})
+    yaws = [first.get("fixture_yaw_deg")] + [a.get("fixture_yaw_deg") for a in (pj.get("alternatives") or []) + (pj.get("suggestions") or [])]
     for n in range(len(pts) - 1, -1, -1):  # the chosen one last (on top)
         label, x, y, robot = pts[n]
         yaw = yaws[n] if n < len(yaws) and isinstance(yaws[n], (int, float)) else 0.0
-        cls = "fixture best" if n == 0 else "fixture alt"
+        cls = ("fixture best" if n == 0 and pj.get("feasible") else "fixture closest" if n == 0 else
+               "fixture sug" if label.startswith("suggestion") else "fixture alt")
         el.append(f'<g class="{cls}"><rect x="{X(x) - fl * s / 2:.1f}" y="{Y(y) - fw * s / 2:.1f}" width="{fl * s:.1f}" '
                   f'height="{fw * s:.1f}" transform="rotate({-float(yaw):.2f} {X(x):.1f} {Y(y):.1f})"/>'
                   f'<title>{escape(label)} on {escape(robot)}: x = {x:.3f} m, y = {y:.3f} m '
