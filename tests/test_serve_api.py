@@ -30,7 +30,7 @@ TOKEN = "t0ken-for-the-tests-0123456789"
 @pytest.fixture()
 def client(tmp_path):
     app = create_app(tmp_path / "ws", allow_test_kinds=True, max_queued=3)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         c.app_ = app
         yield c
 
@@ -213,7 +213,7 @@ def test_a_crashing_worker_is_a_failed_job_with_its_reason(client):
 
 def test_more_work_than_the_bounds_allow_is_refused_with_a_clear_error(tmp_path):
     app = create_app(tmp_path / "ws", max_queued=2, start_runner=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         for _ in range(2):
             assert c.post("/api/jobs", json={"example": "tensile_25kN"}).status_code == 202
         r = c.post("/api/jobs", json={"example": "tensile_25kN"})
@@ -271,7 +271,7 @@ def test_user_strings_are_data_in_every_page(client):
 
 def test_a_token_guards_every_request_and_is_never_shown(tmp_path):
     app = create_app(tmp_path / "ws", token=TOKEN, start_runner=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         for path in ("/", "/api/jobs", "/docs", "/openapi.json", "/static/htmx.min.js"):
             r = c.get(path)
             assert r.status_code == 401 and TOKEN not in r.text, path
@@ -330,7 +330,7 @@ def test_the_placement_page_draws_the_field_and_the_margin(client):
 
 def test_a_suggestion_is_one_click_from_a_re_check(tmp_path):
     app = create_app(tmp_path / "ws", start_runner=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         job = c.post("/api/place", json={"example": "tensile_60kN"}).json()
         out = app.state.ws.out_dir(job["id"])
         out.mkdir()
@@ -353,7 +353,7 @@ def test_the_placement_page_of_each_kind_of_answer(tmp_path, motion):
     """casp place --json answers (infeasible with suggestions; two robots shared; independent),
     shaped as recorded from casp place, on the job page."""
     app = create_app(tmp_path / "ws", start_runner=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         job = c.post("/api/place", json={"example": motion}).json()
         out = app.state.ws.out_dir(job["id"])
         out.mkdir()
@@ -427,3 +427,17 @@ def test_alias_bombs_and_recursive_aliases_are_refused_through_the_api(client):
     assert r.status_code == 422 and "expands to more than 100000 nodes" in r.json()["error"]
     r = client.post("/api/validate", json={"yaml": "a: &a [1, *a]\n"})
     assert r.status_code == 422 and "recursive alias" in r.json()["error"]
+
+
+def test_other_sites_cannot_drive_the_app_on_the_lab_pc(client):
+    """A web page elsewhere can neither reach the app by a rebound DNS name nor post to it."""
+    assert client.get("/api/jobs", headers={"host": "evil.example:8765"}).status_code == 421
+    r = client.post("/api/jobs", json={"example": "tensile_25kN"}, headers={"origin": "http://evil.example"})
+    assert r.status_code == 403 and "another site" in r.json()["error"]
+    r = client.post("/ui/submit", data={"name": "x", "op": "dryrun"}, headers={"sec-fetch-site": "cross-site"})
+    assert r.status_code == 403
+    r = client.post("/api/jobs", content=json.dumps({"example": "tensile_25kN"}), headers={"content-type": "text/plain"})
+    assert r.status_code == 422 and "Content-Type: application/json" in r.json()["error"]
+    assert client.get("/api/jobs").json() == []  # none of them started a job
+    r = client.post("/api/validate", json={"example": "tensile_25kN"}, headers={"origin": "http://127.0.0.1"})
+    assert r.status_code == 200  # the app's own page

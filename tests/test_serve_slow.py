@@ -40,7 +40,7 @@ def test_the_apis_placement_is_casp_place_json(tmp_path, motion):
     with contextlib.redirect_stdout(out):
         rc = cli.main(["place", "--cell", str(CELL), "--motion", str(path), "--json"])
     ref = json.loads(out.getvalue())
-    with TestClient(create_app(tmp_path / "ws")) as c:
+    with TestClient(create_app(tmp_path / "ws"), base_url="http://127.0.0.1") as c:
         job = c.post("/api/place", json={"yaml": path.read_text(encoding="utf-8")}).json()
         t_end = time.time() + 900
         while c.get(f"/api/jobs/{job['id']}").json()["state"] in ("queued", "running") and time.time() < t_end:

@@ -75,8 +75,18 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
     app.mount("/static", StaticFiles(directory=str(HERE / "static")), name="static")
 
     # ------------------------------------------------------------------ guards
+    loopback_hosts = {"127.0.0.1", "localhost", "::1", "[::1]"}
+
     @app.middleware("http")
     async def guard(request: Request, call_next):
+        host = request.headers.get("host", "")
+        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+        if token is None and name not in loopback_hosts:  # a DNS-rebinding page cannot reach the lab PC's app
+            return _err(421, f"this app answers on loopback only (Host {host[:80]!r}); start it with --token to serve other hosts")
+        if request.method not in ("GET", "HEAD", "OPTIONS"):
+            origin = request.headers.get("origin")
+            if (origin is not None and origin.split("://", 1)[-1] != host) or request.headers.get("sec-fetch-site") == "cross-site":
+                return _err(403, "a request from another site is refused (the app's own pages and scripts only)")
         if token is not None:
             given = request.headers.get("authorization", "")
             given = given[7:] if given.lower().startswith("bearer ") else request.cookies.get(TOKEN_COOKIE, "")
@@ -118,6 +128,8 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         return data, actions.validate_motion(data, "motion")
 
     async def json_body(request: Request) -> Any:
+        if request.headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
+            raise InputError("the request body must be JSON with Content-Type: application/json")
         raw = await request.body()
         if len(raw) > MAX_BODY_BYTES:
             raise InputError(f"the request body must be at most {MAX_BODY_BYTES // 1000} kB")
