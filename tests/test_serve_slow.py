@@ -78,3 +78,28 @@ def test_the_docs_script_runs_the_case_study_to_go(tmp_path):
     finally:
         srv.terminate()
         srv.wait(20)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motion", ["tensile_25kN", "tensile_60kN_shared"])
+def test_a_dry_run_jobs_verdict_is_its_reports(tmp_path, motion):
+    """One robot and two robots, entered and run the same way: the job's verdict is the report's."""
+    from fastapi.testclient import TestClient
+
+    from casp_twin.serve.app import create_app
+
+    app = create_app(tmp_path / "ws")
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        job = c.post("/api/jobs", json={"example": motion, "kind": "dryrun"}).json()
+        t_end = time.time() + 1200
+        while c.get(f"/api/jobs/{job['id']}").json()["state"] in ("queued", "running") and time.time() < t_end:
+            time.sleep(1)
+        j = c.get(f"/api/jobs/{job['id']}").json()
+        assert j["state"] == "done", j
+        report = c.get(f"/api/jobs/{job['id']}/files/report.md").text
+        first = next(ln for ln in report.splitlines() if ln.startswith("**"))
+        assert first.startswith(f"**{j['verdict']}**") and j["verdict"] == "GO"
+        page = c.get(f"/jobs/{job['id']}").text
+        assert 'id="preview"' in page and 'class="krl"' in page and "setup.png" in page
+        names = {f["name"] for f in j["files"]}
+        assert {"report.md", "preview.html", "placement.json"} <= names

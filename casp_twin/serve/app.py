@@ -84,8 +84,10 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         if token is None and name not in loopback_hosts:  # a DNS-rebinding page cannot reach the lab PC's app
             return _err(421, f"this app answers on loopback only (Host {host[:80]!r}); start it with --token to serve other hosts")
         if request.method not in ("GET", "HEAD", "OPTIONS"):
+            site = request.headers.get("sec-fetch-site")  # a browser's own word: same-origin, same-site, cross-site, none
             origin = request.headers.get("origin")
-            if (origin is not None and origin.split("://", 1)[-1] != host) or request.headers.get("sec-fetch-site") == "cross-site":
+            foreign = site in ("cross-site", "same-site") if site else (origin is not None and origin.split("://", 1)[-1] != host)
+            if foreign:
                 return _err(403, "a request from another site is refused (the app's own pages and scripts only)")
         if token is not None:
             given = request.headers.get("authorization", "")
@@ -107,7 +109,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
                                  f"{actions.MAX_MOTION_BYTES // 1_000_000} MB)")
         resp = await call_next(request)
         resp.headers.setdefault("X-Content-Type-Options", "nosniff")
-        resp.headers.setdefault("Referrer-Policy", "no-referrer")
+        resp.headers.setdefault("Referrer-Policy", "same-origin")
         return resp
 
     # ------------------------------------------------------------------ helpers
