@@ -32,7 +32,11 @@ pytestmark = [
 
 @pytest.fixture(scope="session")
 def browser_type_launch_args(browser_type_launch_args):
-    return {**browser_type_launch_args, "executable_path": CHROMIUM, "args": ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]}
+    # software WebGL for the 3-D preview; its sandboxed frame kept in the page's process (headless
+    # screenshots of an out-of-process frame come out blank)
+    return {**browser_type_launch_args, "executable_path": CHROMIUM,
+            "args": ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                     "--disable-site-isolation-trials", "--disable-features=IsolateOrigins,site-per-process"]}
 
 
 @pytest.fixture()
@@ -131,8 +135,9 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
     # the dry run of the checked motion, with live progress
     page.click("#btn-run-dryrun")
     page.wait_for_selector("#progress")
-    page.wait_for_function("document.querySelectorAll('#progress-lines li').length > 0", timeout=300_000)
-    _shot(page, "dryrun_progress", tmp_path)
+    page.wait_for_function("document.querySelectorAll('#progress-lines li').length >= 3", timeout=300_000)
+    assert page.locator("#progress-title").inner_text() == "Running"
+    _shot(page, "dryrun_progress", tmp_path, full_page=False)
     page.wait_for_selector("#verdict", timeout=900_000)
     assert page.locator("#verdict h2").inner_text() == "GO"
     jid = page.url.rstrip("/").split("/")[-1]
@@ -152,7 +157,14 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
         page.wait_for_timeout(100)
     assert "phase: " in overlay.inner_text()
     page.wait_for_timeout(1000)
-    _shot(page, "result_preview", tmp_path, full_page=False)
+    d = ROOT / "docs" / "img" if os.environ.get("CASP_SCREENSHOTS") else tmp_path
+    page.locator("#preview-box").screenshot(path=str(d / "serve_result_preview.png"))
+    from PIL import Image
+
+    with Image.open(page.locator("#preview").screenshot(path=str(tmp_path / "frame.png")) and tmp_path / "frame.png") as im:
+        px = im.convert("RGB").resize((64, 40)).getdata()
+        drawn = sum(1 for p in px if min(p) < 200) / len(px)
+    assert drawn > 0.5, f"the preview's frame is blank ({drawn:.0%} drawn)"  # the scene, not a white box
     assert page.locator("pre.krl .k-kw").count() > 10
     page.evaluate("window.scrollTo(0, 0)")
     _shot(page, "result", tmp_path, full_page=False)

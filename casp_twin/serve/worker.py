@@ -52,15 +52,10 @@ def main(argv: list[str]) -> int:
                    "limiting_joint": pj.get("limiting_joint"), "robot": pj.get("robot"), "message": pj.get("message")}
         elif kind == "dryrun":
             r = actions.run_dry_run(job["cell"], d / "motion.yaml", out, job.get("options"), progress)
-            margin = None
-            with_p = out / "placement.json"
-            if with_p.is_file():
-                pj = json.loads(with_p.read_text(encoding="utf-8"))
-                margin = pj.get("min_margin")
-                res_robot = pj.get("robot")
-            else:
-                res_robot = None
-            res = {"verdict": r["verdict"], "ok": r["ok"], "reason": r["reason"], "min_margin": margin, "robot": res_robot}
+            pp = out / "placement.json"
+            pj = json.loads(pp.read_text(encoding="utf-8")) if pp.is_file() else {}
+            res = {"verdict": r["verdict"], "ok": r["ok"], "reason": r["reason"], "min_margin": pj.get("min_margin"),
+                   "limiting_joint": pj.get("limiting_joint"), "robot": pj.get("robot")}
         elif kind == "sleep":  # the runner's tests: progress every 0.1 s for options.seconds
             n = int(float(job.get("options", {}).get("seconds", 1)) * 10)
             for i in range(n):

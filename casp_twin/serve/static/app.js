@@ -19,7 +19,9 @@
       else if (pc) { fill.style.width = Math.min(99, +pc[1]) + "%"; }
     });
     es.addEventListener("state", function (ev) {
-      var d = JSON.parse(ev.data); var st = document.getElementById("job-state"); if (st) { text(st, d.state); }
+      var d = JSON.parse(ev.data); var st = document.getElementById("job-state"); if (st) { text(st, d.state); st.className = "state s-" + d.state; }
+      var title = document.getElementById("progress-title");
+      if (title) { text(title, d.state === "queued" ? "Waiting for a free worker" : d.state === "running" ? "Running" : d.state); }
     });
     es.addEventListener("end", function () { es.close(); window.location.reload(); });
   }
