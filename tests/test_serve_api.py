@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import time
 import zipfile
 from pathlib import Path
@@ -441,3 +442,23 @@ def test_other_sites_cannot_drive_the_app_on_the_lab_pc(client):
     assert client.get("/api/jobs").json() == []  # none of them started a job
     r = client.post("/api/validate", json={"example": "tensile_25kN"}, headers={"origin": "http://127.0.0.1"})
     assert r.status_code == 200  # the app's own page
+
+
+def test_two_runs_side_by_side_mark_what_differs(tmp_path):
+    app = create_app(tmp_path / "ws", start_runner=False)
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        ids = []
+        for margin, z in ((1.302, 1.30), (1.25, 1.25)):
+            data = actions.example_dict("tensile_25kN")
+            data["start"]["z_m"] = z
+            job = c.post("/api/place", json={"motion": data}).json()
+            out = app.state.ws.out_dir(job["id"])
+            out.mkdir()
+            (out / "placement.json").write_text(json.dumps({"feasible": True, "min_margin": margin, "robot": "robot_1",
+                                                             "fixture_point": [1.76, 0.95]}))
+            ids.append(job["id"])
+        html = c.get(f"/compare?a={ids[0]}&b={ids[1]}").text
+        rows = {k: cls for cls, k in re.findall(r'<tr class="(differs|)"><th>([^<]+)</th>', html)}
+        assert rows["min capacity margin"] == "differs" and rows["start height [m]"] == "differs"
+        assert rows["robot"] == "" and rows["fixture point (cell) [m]"] == "" and rows["kind"] == ""
+        assert "<td>1.302</td><td>1.250</td>" in html

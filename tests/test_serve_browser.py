@@ -161,9 +161,11 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
     page.locator("#preview-box").screenshot(path=str(d / "serve_result_preview.png"))
     from PIL import Image
 
-    with Image.open(page.locator("#preview").screenshot(path=str(tmp_path / "frame.png")) and tmp_path / "frame.png") as im:
-        px = im.convert("RGB").resize((64, 40)).getdata()
-        drawn = sum(1 for p in px if min(p) < 200) / len(px)
+    page.locator("#preview").screenshot(path=str(tmp_path / "frame.png"))
+    with Image.open(tmp_path / "frame.png") as im:
+        raw = im.convert("RGB").resize((64, 40)).tobytes()
+    px = [raw[k:k + 3] for k in range(0, len(raw), 3)]
+    drawn = sum(1 for p in px if min(p) < 200) / len(px)
     assert drawn > 0.5, f"the preview's frame is blank ({drawn:.0%} drawn)"  # the scene, not a white box
     assert page.locator("pre.krl .k-kw").count() > 10
     page.evaluate("window.scrollTo(0, 0)")
@@ -178,5 +180,6 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
     boxes.nth(1).check()
     page.click("#compare-btn")
     page.wait_for_selector(".compare")
-    _shot(page, "compare", tmp_path)
+    assert page.locator(".cmp-table tr.differs").count() >= 1  # a check and a dry run differ in kind
+    _shot(page, "compare", tmp_path, full_page=False)
     assert errors == [], errors

@@ -482,7 +482,14 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
             job = job_view(jid)
             names = {f["name"] for f in job["files"]}
             rep = render.markdown(ws.file(jid, "report.md").read_text(encoding="utf-8")) if "report.md" in names else None
-            cols.append({"job": job, "names": names, "report_html": rep})
-        return page(request, "compare.html", cols=cols)
+            pj = json.loads(ws.file(jid, "placement.json").read_text(encoding="utf-8")) if "placement.json" in names else {}
+            try:
+                md = actions.parse_motion_yaml((ws.job_dir(jid) / "motion.yaml").read_text(encoding="utf-8"))
+            except (InputError, OSError):
+                md = {}
+            cols.append({"job": job, "names": names, "report_html": rep, "facts": render.compare_facts(job, pj, md)})
+        keys = list(dict.fromkeys(k for c in cols for k in c["facts"]))
+        rows = [(k, [c["facts"].get(k, "") for c in cols]) for k in keys]
+        return page(request, "compare.html", cols=cols, rows=rows)
 
     return app

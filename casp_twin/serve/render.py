@@ -171,3 +171,28 @@ def margin_svg(pj: dict) -> Markup | None:
         el.append(f'<circle cx="{X(i):.1f}" cy="{Y(ms[i]):.1f}" r="3" class="mpt"><title>{f"{i * step * 1000:.0f} mm" if linear else f"step {i}"}: margin {ms[i]:.3f}</title></circle>')
     el.append("</svg>")
     return Markup("".join(el))
+
+
+def compare_facts(job: dict, pj: dict, motion: dict) -> dict[str, str]:
+    """What two runs are compared by, as text: the answer, the set-up, the motion."""
+    def f(v, nd=3):
+        return f"{v:.{nd}f}" if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else ("" if v is None else str(v))
+
+    verdict = job.get("verdict") or ({True: "feasible", False: "not feasible"}.get(job.get("feasible"), ""))
+    out = {"kind": str(job.get("kind", "")), "state": str(job.get("state", "")), "verdict": verdict,
+           "min capacity margin": f(job.get("min_margin") if job.get("min_margin") is not None else pj.get("min_margin")),
+           "limiting joint": f"A{job['limiting_joint']}" if job.get("limiting_joint") else "",
+           "robot": str(job.get("robot") or pj.get("robot") or ", ".join(r.get("robot", "") for r in pj.get("robots", []))),
+           "branch": str(pj.get("branch") or ""),
+           "fixture point (cell) [m]": ", ".join(f(v) for v in pj["fixture_point"]) if isinstance(pj.get("fixture_point"), list) else ""}
+    sp = pj.get("start_pose_cell") or {}
+    if isinstance(sp.get("xyz"), list):
+        out["start TCP (cell) [m]"] = ", ".join(f(v) for v in sp["xyz"])
+    z = (motion.get("start") or {}).get("z_m") if isinstance(motion.get("start"), dict) else None
+    out["start height [m]"] = ", ".join(f(v) for v in z) if isinstance(z, list) else f(z)
+    for i, lp in enumerate(motion.get("load_paths") or []):
+        if isinstance(lp, dict):
+            w = lp.get("force_N") or lp.get("torque_Nm") or []
+            out[f"load path {i + 1}"] = (f"{lp.get('kind', '')} {w} at {lp.get('velocity') or lp.get('angular_velocity') or ''} "
+                                         f"over {lp.get('length') or lp.get('angle') or ''}, A, B, C = {lp.get('orientation_abc_deg')}")
+    return out
