@@ -46,6 +46,13 @@
       });
     });
   }
+  // show a criterion's own fields (value and component, or the fracture's), a load's own wrench
+  document.addEventListener("change", function (ev) {
+    var el = ev.target;
+    if (!el.name) { return; }
+    if (/-type$/.test(el.name) && el.closest(".crit")) { el.closest(".crit").setAttribute("data-type", el.value); }
+    if (/^lp-\d+-kind$/.test(el.name) && el.closest(".load-path")) { el.closest(".load-path").setAttribute("data-kind", el.value); }
+  });
   document.addEventListener("click", function (ev) {
     var b = ev.target.closest && ev.target.closest("#btn-download");
     if (!b) { return; }
