@@ -137,7 +137,10 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
     page.wait_for_selector("#progress")
     page.wait_for_function("document.querySelectorAll('#progress-lines li').length >= 3", timeout=300_000)
     assert page.locator("#progress-title").inner_text() == "Running"
-    _shot(page, "dryrun_progress", tmp_path, full_page=False)
+    page.wait_for_function("(() => { const e = document.getElementById('sim-label'); return !e || e.textContent.includes('simulated'); })",
+                           timeout=600_000)  # the simulation's own progress (or the run ended)
+    if page.locator("#sim-label").count():
+        _shot(page, "dryrun_progress", tmp_path, full_page=False)
     page.wait_for_selector("#verdict", timeout=900_000)
     assert page.locator("#verdict h2").inner_text() == "GO"
     jid = page.url.rstrip("/").split("/")[-1]

@@ -13,10 +13,16 @@
       var d = JSON.parse(ev.data);
       seen += 1;
       if (seen > list.children.length) { var li = document.createElement("li"); text(li, d.msg); list.appendChild(li); list.scrollTop = list.scrollHeight; }
-      var m = /\[(\d+)\/(\d+)\]/.exec(d.msg || "");
-      var pc = /(\d+(?:\.\d+)?) ?%/.exec(d.msg || "");
-      if (m) { fill.style.width = Math.round(100 * (+m[1] - 0.5) / +m[2]) + "%"; }
-      else if (pc) { fill.style.width = Math.min(99, +pc[1]) + "%"; }
+      var msg = d.msg || "";
+      var m = /^\[(\d+)\/(\d+)\]/.exec(msg);        // the dry run's stages: 0 .. 70 %
+      var sm = /^\[sim (\d+)\/(\d+)\]/.exec(msg);   // the simulation's stages: 70 .. 100 %
+      var ph = /^(\w+): ([\d.]+) \/ ([\d.]+) s simulated/.exec(msg);  // a phase's simulated time
+      if (m) { fill.style.width = Math.round(70 * (+m[1] - 0.5) / +m[2]) + "%"; }
+      else if (sm) { fill.style.width = Math.round(70 + 30 * (+sm[1] - 0.5) / +sm[2]) + "%"; }
+      if (ph) {
+        text(document.getElementById("sim-label"), "simulation, " + ph[1] + ": " + ph[2] + " of " + ph[3] + " s simulated");
+        document.getElementById("sim-fill").style.width = Math.min(100, Math.round(100 * +ph[2] / +ph[3])) + "%";
+      }
     });
     es.addEventListener("state", function (ev) {
       var d = JSON.parse(ev.data); var st = document.getElementById("job-state"); if (st) { text(st, d.state); st.className = "state s-" + d.state; }
