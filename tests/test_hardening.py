@@ -298,16 +298,20 @@ def test_billion_laughs_refused(tmp_path):
     assert read_yaml_file(f, "cell file") == {"a": [1, 2], "b": [1, 2]}
 
 
-def test_a_long_plain_list_is_not_called_an_alias_bomb(tmp_path):
+def test_a_long_plain_list_is_not_called_an_alias_bomb(tmp_path, monkeypatch):
     """issue 18: a plain 100,001-value list was refused as "nested aliases": the bound holds,
-    the reason says what it is."""
-    from casp_twin.models.cell import read_yaml_file
+    the reason says what it is (the bound lowered to 1,000 here: PyYAML reads 100,000 values
+    in about 4 s)."""
+    from casp_twin.models import cell as cell_mod
 
+    monkeypatch.setattr(cell_mod, "MAX_YAML_NODES", 1000)
     f = tmp_path / "big.yaml"
-    f.write_text("points: [" + ",".join(["1"] * 100_001) + "]\n")
-    with pytest.raises(InputError, match="has more than 100000 values") as e:
-        read_yaml_file(f, "motion file")
+    f.write_text("points: [" + ",".join(["1"] * 1000) + "]\n")
+    with pytest.raises(InputError, match="has more than 1000 values") as e:
+        cell_mod.read_yaml_file(f, "motion file")
     assert "alias" not in str(e.value)
+    f.write_text("points: [" + ",".join(["1"] * 990) + "]\n")  # within the bound: read
+    assert len(cell_mod.read_yaml_file(f, "motion file")["points"]) == 990
 
 
 def test_cell_bounds_at_parse_time(tmp_path):
