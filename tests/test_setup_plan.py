@@ -95,3 +95,32 @@ def test_plan_needs_the_path(case):
 
     with pytest.raises(ValueError, match="load path"):
         to_setup_plan(replace(cand, path=()), cell, motion, robots)
+
+
+@pytest.mark.parametrize("motion, roles, grips", [
+    ("tensile_25kN", ["loads"], ["specimen"]),
+    ("tensile_60kN_shared", ["shares", "shares"], ["yoke pin", "yoke pin"]),
+    ("tensile_opposed", None, ["specimen", "specimen"]),
+    ("beam_two_point", ["loads", "loads"], ["component pin", "component pin"]),
+])
+def test_roles_and_grips_follow_the_set_up(motion, roles, grips):
+    """Each robot's role and what its jaw closes on, as the set-up's data says (issue 16: a
+    set-up of robots, each with its role and its grip): the case study's robot pulls its
+    specimen; both robots of the shared pull carry the yoke by its pins; in the opposed test one
+    robot pulls and the other resists on the same specimen; the beam's robots each load a pin
+    of the clamped component."""
+    from casp_twin.placement import place
+
+    cell = load_cell(ROOT / "scenes" / "dual_cell.yaml")
+    m = load_motion(ROOT / "scenes" / "motions" / f"{motion}.yaml")
+    res = place(cell, m, top_k=1, fallbacks=False)
+    plan = res.setup_plans(cell, m)[0]
+    got_roles = [plan.role(r) for r in plan.robots]
+    if roles is None:  # opposed: the robot with the load path pulls, the other resists
+        loader = next(ld.robot for ld in plan.loads if ld.components)
+        roles = ["loads" if r == loader else "resists" for r in plan.robots]
+        assert sorted(got_roles) == ["loads", "resists"]
+    assert got_roles == roles
+    assert [plan.grip_kind(r) for r in plan.robots] == grips
+    js = plan.to_json()
+    assert [(r["role"], r["grip"]) for r in js["robots"]] == list(zip(roles, grips, strict=True))

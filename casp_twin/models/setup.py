@@ -245,12 +245,38 @@ class SetupPlan:
                 return b
         raise KeyError(name)
 
+    def role(self, robot: str) -> str:
+        """What ``robot`` does in the test, read from the set-up's data: ``shares`` (mode
+        shared: it carries its part of one load through the yoke), ``loads`` (it drives a load
+        path of its own), ``resists`` (it holds still against another robot's load on the same
+        body: the other robot of mode opposed) or ``holds`` (it holds still, no robot loads
+        the body it grips)."""
+        i = self.robots.index(robot)
+        if self.mode == "shared":
+            return "shares"
+        if self.loads[i].components:
+            return "loads"
+        body = self.grips[i].body
+        loaded = any(ld.components and g.body == body for ld, g in zip(self.loads, self.grips, strict=True))
+        return "resists" if loaded else "holds"
+
+    def grip_kind(self, robot: str) -> str:
+        """What ``robot``'s jaw closes on: ``specimen`` (the specimen's end), ``yoke pin`` (a
+        grip pin of the yoke), ``component pin`` (a grip pin on a clamped component) or
+        ``component`` (the component itself)."""
+        body = self.body(self.grips[self.robots.index(robot)].body)
+        if body.role in ("specimen", "component"):
+            return body.role
+        roles = {b.role for b in self.bodies}
+        return "yoke pin" if "yoke" in roles else "component pin" if "component" in roles else "pin"
+
     def to_json(self) -> dict:
         return {
             "mode": self.mode,
             "feasible": bool(self.feasible),
             "min_margin": float(self.min_margin),
-            "robots": [p.to_json(with_path=False) for p in self.parts],
+            "robots": [p.to_json(with_path=False) | {"role": self.role(p.robot), "grip": self.grip_kind(p.robot)}
+                       for p in self.parts],
             "bodies": [b.to_json() for b in self.bodies],
             "grips": [g.to_json() for g in self.grips],
             "fixture": None if self.fixture is None else {"center": list(map(float, self.fixture[0])),
