@@ -395,19 +395,13 @@ def cmd_place(args) -> int:
     any mode (:func:`casp_twin.placement.place`): exit 0 feasible, 1 infeasible."""
     from .models.cell import load_cell
     from .models.motion import load_motion
-    from .models.poses import parse_numbers
     from .placement import place
 
     cell = load_cell(args.cell)
     motion = load_motion(args.motion)
-    prefer = parse_numbers(args.prefer, 2, "--prefer", " (X,Y [m], cell frame)") if args.prefer else None
-    step, safety, margin = _place_options(args)
+    kw = place_kwargs(args)
     cov = _map_coverage_of(args.map) if args.map and motion.two_robot is None else None
-    res = place(
-        cell, motion, robots=args.robot or None, force_map=args.map, top_k=args.top, step=step, safety=safety,
-        snap=True if args.snap else None, prefer_xy=prefer, fallbacks=not args.no_fallbacks,
-        collision=not args.no_collision, margin=margin,
-    )
+    res = place(cell, motion, force_map=args.map, **kw)
     if args.json:
         out = res.to_json(cell)
         if cov is not None:
@@ -416,6 +410,19 @@ def cmd_place(args) -> int:
     else:
         print(res.format(cell))
     return 0 if res.feasible else 1
+
+
+def place_kwargs(args) -> dict:
+    """`casp place`'s options (parsed arguments) -> the keyword arguments of
+    :func:`casp_twin.placement.place`, each checked against its documented range (also the web
+    app's check of its placement options)."""
+    from .models.poses import parse_numbers
+
+    prefer = parse_numbers(args.prefer, 2, "--prefer", " (X,Y [m], cell frame)") if args.prefer else None
+    step, safety, margin = _place_options(args)
+    return {"robots": args.robot or None, "top_k": args.top, "step": step, "safety": safety,
+            "snap": True if args.snap else None, "prefer_xy": prefer, "fallbacks": not args.no_fallbacks,
+            "collision": not args.no_collision, "margin": margin}
 
 
 def _place_options(args) -> tuple[float, float, float]:
@@ -648,9 +655,27 @@ class _RobotBound:
 
 def cmd_dryrun(args) -> int:
     """The full-cell dry run: placement, the grip, planning, timing, exports, preview, report."""
-    from .dryrun import DryRunOptions, check_options, run_dryrun
-    from .models.poses import parse_numbers
+    from .dryrun import run_dryrun
     from .outputs.files import check_output_dir
+
+    opt = dryrun_options(args)
+    check_output_dir(args.out, "--out")
+    res = run_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
+    if args.json:
+        print(_result_json(res))
+    if res.ok:
+        if not args.json:
+            print(f"dry run OK: {len(res.files)} files in {res.out_dir} (report: {res.files['report.md']})")
+        return 0
+    print(f"casp: dry run failed: {res.reason} (report: {res.out_dir / 'report.md'})", file=sys.stderr)
+    return 1
+
+
+def dryrun_options(args):
+    """`casp dryrun`'s options (parsed arguments) -> checked DryRunOptions, or the one-line
+    InputError naming the option (also the web app's check of its dry-run options)."""
+    from .dryrun import DryRunOptions, check_options
+    from .models.poses import parse_numbers
 
     if not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise InputError(f"--time-limit must be a number > 0 s, got {args.time_limit}")
@@ -698,16 +723,7 @@ def cmd_dryrun(args) -> int:
         simulate=not args.no_sim, sim=None if args.no_sim else _sim_options(args),
     )
     check_options(opt)
-    check_output_dir(args.out, "--out")
-    res = run_dryrun(args.cell, args.motion, args.out, opt, progress=_progress(args))
-    if args.json:
-        print(_result_json(res))
-    if res.ok:
-        if not args.json:
-            print(f"dry run OK: {len(res.files)} files in {res.out_dir} (report: {res.files['report.md']})")
-        return 0
-    print(f"casp: dry run failed: {res.reason} (report: {res.out_dir / 'report.md'})", file=sys.stderr)
-    return 1
+    return opt
 
 
 def _progress(args):

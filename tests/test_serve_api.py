@@ -107,47 +107,77 @@ def test_the_form_shows_the_error_at_its_field_and_the_fixed_form_is_valid(clien
 
 
 def test_every_example_round_trips_through_the_form_and_the_yaml_download(client):
-    for name in actions.examples():
+    """example -> the form page -> the fields a browser posts -> YAML download -> load_motion:
+    the example's own data (the three two-robot examples' two_robot blocks as form fields too)."""
+    names = list(actions.examples())
+    assert {"tensile_60kN_shared", "tensile_opposed", "beam_two_point"} <= set(names)
+    for name in names:
         data = actions.example_dict(name)
-        form = _form_of(forms.motion_view(data))
+        form = _form_of(client.get(f"/new?example={name}").text)
+        if data.get("two_robot"):
+            assert form["tr-mode"] == data["two_robot"]["mode"] and "two_robot" not in form, name
         again = forms.form_to_motion(form)
+        assert again == data, name  # every field of the file, as the file has it
         a, b = actions.validate_motion(data), actions.validate_motion(again)
         assert (a.name, a.start_z, a.fixture, len(a.load_paths)) == (b.name, b.start_z, b.fixture, len(b.load_paths)), name
+        assert a.two_robot == b.two_robot and [lp.robot for lp in a.load_paths] == [lp.robot for lp in b.load_paths], name
         for la, lb in zip(a.load_paths, b.load_paths, strict=True):
             assert la.termination == lb.termination and la.velocity == lb.velocity and la.length == lb.length, name
-        r = client.post("/api/motion.yaml", json={"motion": again})
+        r = client.post("/ui/download", data=form)
         assert r.status_code == 200 and r.headers["content-disposition"].endswith('.yaml"')
         p = Path(client.app_.state.ws.root) / f"{name}.yaml"
         p.write_text(r.text, encoding="utf-8")
-        assert load_motion(p).name == a.name  # casp reads the download unchanged
-        assert actions.parse_motion_yaml(r.text) == again
+        c = load_motion(p)  # casp reads the download unchanged
+        assert c.name == a.name and c.two_robot == a.two_robot and [lp.robot for lp in c.load_paths] == [lp.robot for lp in a.load_paths], name
+        assert actions.parse_motion_yaml(r.text) == data, name
 
 
-def _form_of(v: dict) -> dict[str, str]:
-    """The fields a browser posts for a form rendered from ``v`` (tests the template's names)."""
-    f = {"name": v["name"], "description": v["description"], "start_kind": v["start_kind"], "z_m": str(v["z_m"]),
-         "z_lo": str(v["z_lo"]), "z_hi": str(v["z_hi"]), "fixture_on": "on" if v["fixture_on"] else "off",
-         "fixture_name": v["fixture_name"], "fixture_length": str(v["fixture_length"]), "fixture_width": str(v["fixture_width"]),
-         "fixture_height": str(v["fixture_height"]), "material": v["material"], "specimen_length_m": str(v["specimen_length_m"]),
-         "specimen_diameter_m": str(v["specimen_diameter_m"]), "two_robot": v["two_robot"]}
-    for i, p in enumerate(v["paths"]):
-        q = f"lp-{i}-"
-        f.update({q + "name": p["name"], q + "robot": p["robot"], q + "kind": p["kind"], q + "travel_kind": p["travel_kind"],
-                  q + "speed": str(p["speed"]), q + "speed_unit": p["speed_unit"], q + "travel": str(p["travel"]),
-                  q + "travel_unit": p["travel_unit"]})
-        for k, key in enumerate("abc"):
-            f[q + key] = str(p["abc"][k])
-        for k, key in enumerate(("fx", "fy", "fz")):
-            f[q + key] = str(p["f"][k])
-        for k, key in enumerate(("ta", "tb", "tc")):
-            f[q + key] = str(p["t"][k])
-        for k, key in enumerate(("dx", "dy", "dz")):
-            f[q + key] = str(p["dir"][k])
-        for s, cs in enumerate(p["sets"]):
-            for c, cr in enumerate(cs):
-                for key, val in cr.items():
-                    f[f"{q}t-{s}-{c}-{key}"] = str(val)
-    return f
+def _form_of(html: str) -> dict[str, str]:
+    """The fields a browser posts for the form in ``html`` (the template's own names and values)."""
+    from html.parser import HTMLParser
+
+    class P(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.f: dict[str, str] = {}
+            self.sel: str | None = None
+            self.first: str | None = None
+            self.opt: dict | None = None
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "input" and a.get("name"):
+                t = a.get("type", "text")
+                if t in ("radio", "checkbox"):
+                    if "checked" in a:
+                        self.f[a["name"]] = a.get("value", "on")
+                elif t not in ("submit", "button", "file"):
+                    self.f[a["name"]] = a.get("value", "")
+            elif tag == "select":
+                self.sel, self.first = a.get("name"), None
+            elif tag == "option" and self.sel:
+                self.opt = a
+                self.opt_text = ""
+
+        def handle_data(self, data):
+            if self.opt is not None:
+                self.opt_text += data
+
+        def handle_endtag(self, tag):
+            if tag == "option" and self.sel and self.opt is not None:
+                val = self.opt.get("value", self.opt_text)
+                if self.first is None:
+                    self.first = val
+                    self.f.setdefault(self.sel, val)
+                if "selected" in self.opt:
+                    self.f[self.sel] = val
+                self.opt = None
+            elif tag == "select":
+                self.sel = None
+
+    p = P()
+    p.feed(html)
+    return p.f
 
 
 def test_the_form_page_renders_every_example_and_the_blank_form(client):
@@ -222,7 +252,8 @@ def test_more_work_than_the_bounds_allow_is_refused_with_a_clear_error(tmp_path)
         r = c.post("/api/jobs", json={"example": "tensile_25kN", "kind": "sleep"})
         assert r.status_code == 422 and "kind must be one of dryrun, place" in r.json()["error"]
         r = c.post("/api/jobs", json={"example": "tensile_25kN", "options": {"seed": -1}})
-        assert r.status_code == 422 and "options.seed" in r.json()["error"]
+        assert r.status_code == 422 and r.json()["error"] == "--seed must be an integer in 0..4294967294, got -1"
+        assert r.json()["field"] == "opt-seed"
         jobs = c.get("/api/jobs").json()
         assert [j["state"] for j in jobs] == ["queued", "queued"] and jobs[0]["motion"] == "tensile_25kN"
         assert c.get("/api/jobs?state=done").json() == []
@@ -256,7 +287,8 @@ def test_user_strings_are_data_in_every_page(client):
     data["name"] = evil
     data["description"] = "**bold** <script>alert(2)</script>"
     data["load_paths"][0]["name"] = "<b>pull</b>"
-    r = client.post("/ui/form", data={**_form_of(forms.motion_view(data)), "op": "validate"})
+    page = client.post("/ui/upload", files={"file": ("m.yaml", actions.motion_yaml(data).encode(), "application/x-yaml")}).text
+    r = client.post("/ui/form", data={**_form_of(page), "op": "validate"})
     assert evil not in r.text and "&lt;img src=x onerror=alert(1)&gt;" in r.text and "<b>pull</b>" not in r.text
     job = client.app_.state.runner.submit("sleep", actions.motion_yaml(data), evil, {"seconds": 0.1})
     _wait(client, job["id"])
@@ -462,3 +494,126 @@ def test_two_runs_side_by_side_mark_what_differs(tmp_path):
         assert rows["min capacity margin"] == "differs" and rows["start height [m]"] == "differs"
         assert rows["robot"] == "" and rows["fixture point (cell) [m]"] == "" and rows["kind"] == ""
         assert "<td>1.302</td><td>1.250</td>" in html
+
+
+def _cli_option_message(cmd: str, flags: list[str], tmp_path) -> str:
+    """The CLI's one line for ``casp CMD ... FLAGS`` (after 'casp: error: ')."""
+    import contextlib
+
+    err = io.StringIO()
+    out = ["--out", str(tmp_path / "out")] if cmd == "dryrun" else []
+    with contextlib.redirect_stderr(err):
+        rc = cli.main([cmd, "--cell", str(ROOT / "scenes" / "dual_cell.yaml"), "--motion", str(CASE), *out, *flags])
+    assert rc == 2
+    line = err.getvalue().strip()
+    assert line.startswith("casp: error: ")
+    return line[len("casp: error: "):]
+
+
+@pytest.mark.parametrize(("kind", "options", "flags", "field"), [
+    ("place", {"safety": 0}, ["--safety", "0"], "opt-safety"),
+    ("place", {"safety": "x"}, ["--safety", "x"], "opt-safety"),
+    ("place", {"margin": 1.5}, ["--margin", "1.5"], "opt-margin"),
+    ("place", {"prefer": "3.0"}, ["--prefer", "3.0"], "opt-prefer"),
+    ("place", {"prefer": [3.0, "nan"]}, None, "opt-prefer"),
+    ("dryrun", {"seed": -1}, ["--seed", "-1"], "opt-seed"),
+    ("dryrun", {"seed": "x"}, ["--seed", "x"], "opt-seed"),
+    ("dryrun", {"velocity_scale": 2}, ["--velocity-scale", "2"], "opt-velocity_scale"),
+    ("dryrun", {"velocity_scale": 0}, ["--velocity-scale", "0"], "opt-velocity_scale"),
+    ("dryrun", {"insert_speed": 0}, ["--insert-speed", "0"], "opt-insert_speed"),
+    ("dryrun", {"clamp_s": -1}, ["--clamp-s=-1"], "opt-clamp_s"),
+    ("dryrun", {"release_s": "inf"}, ["--release-s", "inf"], "opt-release_s"),
+    ("dryrun", {"margin": -0.1}, ["--margin=-0.1"], "opt-margin"),
+])
+def test_a_bad_option_gets_the_clis_message_at_its_field(client, tmp_path, kind, options, flags, field):
+    r = client.post("/api/jobs", json={"example": "tensile_25kN", "kind": kind, "options": options})
+    assert r.status_code == 422, r.json()
+    body = r.json()
+    assert body["field"] == field
+    if flags is not None:
+        assert body["error"] == _cli_option_message(kind, flags, tmp_path)
+    else:
+        assert body["error"].startswith("--prefer[1] must")
+    if kind == "place":
+        assert client.post("/api/place", json={"example": "tensile_25kN", "options": options}).json()["error"] == body["error"]
+    assert client.get("/api/jobs").json() == []  # nothing started
+
+
+def test_the_options_reach_the_library_with_the_clis_names_and_defaults():
+    from casp_twin.procedure.options import DryRunOptions
+
+    kw = actions.place_kwargs({"safety": 1.1, "margin": "0.05", "prefer": [3.0, 0.5], "snap": True, "robot": ["robot_2"]})
+    assert kw == {"robots": ["robot_2"], "top_k": 5, "step": 0.001, "safety": 1.1, "snap": True, "prefer_xy": [3.0, 0.5],
+                  "fallbacks": True, "collision": True, "margin": 0.05}
+    assert actions.place_kwargs({}) == {"robots": None, "top_k": 5, "step": 0.001, "safety": 1.0, "snap": None, "prefer_xy": None,
+                                        "fallbacks": True, "collision": True, "margin": 0.02}  # casp place's defaults
+    o = actions.dryrun_options({"seed": 7, "simulate": False, "velocity_scale": 0.5, "insert_speed": "0.05", "clamp_s": 3,
+                                "release_s": 1.5, "prefer": "3,0.5", "snap": False, "robot": "robot_2"})
+    assert (o.seed, o.simulate, o.velocity_scale, o.insert_speed, o.clamp_s, o.release_s) == (7, False, 0.5, 0.05, 3.0, 1.5)
+    assert (o.prefer, o.snap, o.robot, o.force, o.sim) == ((3.0, 0.5), False, "robot_2", True, None)
+    d, ref = actions.dryrun_options({}), DryRunOptions()
+    for k in ("seed", "simulate", "velocity_scale", "insert_speed", "clamp_s", "release_s", "safety", "margin", "snap", "prefer"):
+        assert getattr(d, k) == getattr(ref, k), k  # casp dryrun's defaults
+    with pytest.raises(Exception, match="options.seconds is not an option of a dryrun job"):
+        actions.check_options("dryrun", {"seconds": 1})
+    with pytest.raises(Exception, match="options.snap must be true or false"):
+        actions.check_options("place", {"snap": "yes"})
+
+
+def test_the_forms_options_go_with_the_job_and_a_bad_one_shows_at_its_field(tmp_path):
+    app = create_app(tmp_path / "ws", start_runner=False)
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        form = _form_of(c.get("/new?example=tensile_25kN").text)
+        assert form["simulate"] == "on" and form["opt-snap"] == "" and form["opt-safety"] == ""
+        bad = {**form, "op": "place", "opt-safety": "500"}
+        r = c.post("/ui/submit", data=bad)
+        assert ('data-field="opt-safety">--safety must be in [0.001, 100] (casp&#39;s documented bound), got 500</div>') in r.text
+        assert 'name="opt-safety" value="500"' in r.text  # the form keeps what was entered
+        ok = {**form, "op": "place", "opt-safety": "1.1", "opt-prefer": "3.0,0.5", "opt-snap": "on", "opt-robot": "robot_1"}
+        r = c.post("/ui/submit", data=ok)
+        assert r.status_code == 204
+        jid = r.headers["hx-redirect"].rsplit("/", 1)[1]
+        assert c.get(f"/api/jobs/{jid}").json()["options"] == {"safety": "1.1", "prefer": "3.0,0.5", "snap": True, "robot": ["robot_1"]}
+        assert "<code>safety 1.1</code>" in c.get(f"/jobs/{jid}").text
+        # the dry run of the checked motion places it as the check did
+        r = c.post(f"/ui/jobs/{jid}/dryrun", follow_redirects=False)
+        did = r.headers["location"].rsplit("/", 1)[1]
+        assert c.get(f"/api/jobs/{did}").json()["options"] == {"safety": "1.1", "prefer": "3.0,0.5", "robot": "robot_1", "snap": True,
+                                                                "simulate": True}
+        dry = {k: v for k, v in form.items() if k != "simulate"}
+        r = c.post("/ui/submit", data={**dry, "op": "dryrun", "opt-seed": "12", "opt-velocity_scale": "0.5"})
+        jid = r.headers["hx-redirect"].rsplit("/", 1)[1]
+        assert c.get(f"/api/jobs/{jid}").json()["options"] == {"seed": "12", "velocity_scale": "0.5", "simulate": False}
+        assert actions.dryrun_options(c.get(f"/api/jobs/{jid}").json()["options"]).seed == 12
+
+
+def test_the_two_robot_fields_show_the_parsers_error_at_their_field(client):
+    form = _form_of(client.get("/new?example=tensile_60kN_shared").text)
+    assert (form["tr-mode"], form["tr-yoke_kind"], form["tr-span_m"], form["tr-mass_kg"], form["tr-split_kind"]) == (
+        "shared", "span", "1.0", "50", "optimal")
+    cases = [
+        ({"tr-span_m": "9"}, "tr-span_m", "two_robot.yoke.span_m must be in [0.05, 6] m"),
+        ({"tr-split_kind": "fixed", "tr-split_a": "0.7", "tr-split_b": "0.4"}, "tr-split", "two_robot.split must be two fractions"),
+        ({"tr-mass_kg": "5000"}, "tr-mass_kg", "two_robot.yoke.mass_kg must be in [0, 2000] kg"),
+        ({"lp-0-robot": "robot_1"}, "lp-0-robot", "load_paths[0].robot must be 'any' or absent in two_robot mode shared"),
+    ]
+    for change, field, needle in cases:
+        r = client.post("/ui/form", data={**form, **change, "op": "validate"})
+        m = re.search(r'data-field="([^"]+)">([^<]*)</div>', r.text)
+        assert m and m.group(1) == field and needle in m.group(2).replace("&#39;", "'"), (change, m and m.groups())
+        assert r.text.count("field-error") == 1
+    r = client.post("/ui/form", data={**form, "tr-split_kind": "fixed", "tr-split_a": "0.6", "tr-split_b": "0.4", "op": "validate"})
+    assert "field-error" not in r.text and "valid: ready" in r.text
+    assert actions.validate_motion(forms.form_to_motion({**form, "tr-split_kind": "fixed", "tr-split_a": "0.6",
+                                                          "tr-split_b": "0.4"})).two_robot.split == (0.6, 0.4)
+    op = _form_of(client.get("/new?example=tensile_opposed").text)
+    assert (op["tr-grip1"], op["tr-grip2"], op["tr-yaw_deg"], op["fixture_on"]) == ("0.2", "0.2", "0, -15, 15, -30, 30", "off")
+    fixture = {"fixture_on": "on", "fixture_length": "0.3", "fixture_width": "0.2", "fixture_height": "0.95"}
+    r = client.post("/ui/form", data={**op, **fixture, "op": "validate"})
+    assert 'data-field="fixture">motion: fixture must be absent in two_robot mode opposed' in r.text
+    r = client.post("/ui/form", data={**op, "tr-grid_m": "2", "op": "validate"})
+    assert 'data-field="tr-grid_m">motion: two_robot.search.grid_m must be in [0.05, 1] m' in r.text
+    ind = _form_of(client.get("/new?example=beam_two_point").text)
+    assert (ind["tr-c-size-x"], ind["tr-robot_2-point-x"], ind["tr-robot_1-grip_d"], ind["lp-1-robot"]) == ("1.6", "1.4", "0.036", "robot_2")
+    r = client.post("/ui/form", data={**ind, "tr-robot_1-point-z": "0.5", "op": "validate"})
+    assert 'data-field="tr-robot_1-point">motion: two_robot.robot_1.point_m must lie on the component&#39;s surface' in r.text

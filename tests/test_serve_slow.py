@@ -29,8 +29,14 @@ def test_the_docs_script_is_the_one_in_docs_api_md():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("motion", ["tensile_25kN", "tensile_60kN", "tensile_60kN_shared"])
-def test_the_apis_placement_is_casp_place_json(tmp_path, motion):
+@pytest.mark.parametrize(("motion", "flags", "options"), [
+    ("tensile_25kN", [], {}),
+    ("tensile_25kN", ["--prefer", "3.0,0.5", "--safety", "1.1", "--snap"], {"prefer": [3.0, 0.5], "safety": 1.1, "snap": True}),
+    ("tensile_60kN", [], {}),
+    ("tensile_60kN_shared", [], {}),
+    ("tensile_60kN_shared", ["--margin", "0.05", "--robot", "robot_2"], {"margin": "0.05", "robot": ["robot_2"]}),
+])
+def test_the_apis_placement_is_casp_place_json(tmp_path, motion, flags, options):
     from fastapi.testclient import TestClient
 
     from casp_twin.serve.app import create_app
@@ -38,10 +44,11 @@ def test_the_apis_placement_is_casp_place_json(tmp_path, motion):
     path = ROOT / "scenes" / "motions" / f"{motion}.yaml"
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        rc = cli.main(["place", "--cell", str(CELL), "--motion", str(path), "--json"])
+        rc = cli.main(["place", "--cell", str(CELL), "--motion", str(path), "--json", *flags])
     ref = json.loads(out.getvalue())
     with TestClient(create_app(tmp_path / "ws"), base_url="http://127.0.0.1") as c:
-        job = c.post("/api/place", json={"yaml": path.read_text(encoding="utf-8")}).json()
+        job = c.post("/api/place", json={"yaml": path.read_text(encoding="utf-8"), "options": options}).json()
+        assert job["options"] == options
         t_end = time.time() + 900
         while c.get(f"/api/jobs/{job['id']}").json()["state"] in ("queued", "running") and time.time() < t_end:
             time.sleep(0.5)
@@ -49,7 +56,7 @@ def test_the_apis_placement_is_casp_place_json(tmp_path, motion):
         assert j["state"] == "done", j
         got = c.get(f"/api/jobs/{job['id']}/placement").json()
     assert (rc == 0) == ref["feasible"] == got["feasible"] == j["feasible"]
-    for key in ("min_margin", "robot", "fixture_point", "limiting_joint", "branch", "start_pose_cell"):
+    for key in ("min_margin", "robot", "robots", "fixture_point", "limiting_joint", "branch", "start_pose_cell", "safety"):
         if key in ref:
             assert got[key] == ref[key], key
     assert [s["change"] for s in got.get("suggestions", [])] == [s["change"] for s in ref.get("suggestions", [])]

@@ -86,9 +86,107 @@ def cell_plan(cell) -> dict:
             "pitch": list(f.slot_pitch), "offset": list(f.slot_offset), "robots": robots}
 
 
-def check_placement(cell_path, motion_path, out_dir: Path, progress=None) -> dict:
-    """The placement of ``casp place --json`` (one or two robots, as the CLI dispatches them),
-    written to ``out_dir/placement.json``, with the start slice's heatmap for one robot."""
+# ---------------------------------------------------------------------- options
+#: the options of a check (``casp place``) and of a dry run (``casp dryrun``): name -> (the CLI's
+#: flag, how it is given). "value": a number; "xy": X,Y [m]; "flag": true adds the flag;
+#: "noflag": false adds the flag (the CLI's --no-...); "robots": robot names (repeated flag).
+PLACE_OPTIONS: dict[str, tuple[str, str]] = {
+    "safety": ("--safety", "value"), "margin": ("--margin", "value"), "prefer": ("--prefer", "xy"),
+    "snap": ("--snap", "flag"), "robot": ("--robot", "robots"),
+}
+DRYRUN_OPTIONS: dict[str, tuple[str, str]] = {
+    "seed": ("--seed", "value"), "simulate": ("--no-sim", "noflag"), "velocity_scale": ("--velocity-scale", "value"),
+    "insert_speed": ("--insert-speed", "value"), "clamp_s": ("--clamp-s", "value"), "release_s": ("--release-s", "value"),
+    "safety": ("--safety", "value"), "margin": ("--margin", "value"), "prefer": ("--prefer", "xy"),
+    "snap": ("--no-snap", "noflag"), "robot": ("--robot", "value"),
+}
+#: the CLI's flag -> the option's name (an error message names the flag: the field that shows it)
+OPTION_OF_FLAG = {f: n for spec in (PLACE_OPTIONS, DRYRUN_OPTIONS) for n, (f, _) in spec.items()}
+
+
+def _cli_args(kind: str, options: dict | None):
+    """The options of a job as the CLI's parsed arguments of ``casp place`` / ``casp dryrun``
+    (the CLI's parser: its names, defaults and type errors)."""
+    from ..cli import build_parser
+
+    spec = PLACE_OPTIONS if kind == "place" else DRYRUN_OPTIONS
+    o = options or {}
+    if not isinstance(o, dict):
+        raise InputError(f"options must be a mapping ({', '.join(spec)})")
+    argv = [{"place": "place", "dryrun": "dryrun"}[kind], "--cell", "-", "--motion", "-"] + (["--out", "-"] if kind == "dryrun" else [])
+    for name, v in o.items():
+        if name not in spec:
+            raise InputError(f"options.{str(name)[:40]} is not an option of a {kind} job; allowed: {', '.join(spec)}")
+        flag, how = spec[name]
+        if v is None:
+            continue
+        if how in ("flag", "noflag"):
+            if not isinstance(v, bool):
+                raise InputError(f"options.{name} must be true or false, got {str(v)[:40]}")
+            if v == (how == "flag"):
+                argv.append(flag)
+        elif how == "robots":
+            names = [v] if isinstance(v, str) else v
+            if not (isinstance(names, list) and 1 <= len(names) <= 2 and all(isinstance(n, str) for n in names)):
+                raise InputError(f"options.{name} must be a robot name or a list of at most 2 (robot_1's role first)")
+            argv += [f"{flag}={n}" for n in names if n.strip()]
+        else:
+            if how == "xy" and isinstance(v, list) and all(isinstance(x, (int, float, str)) and not isinstance(x, bool) for x in v):
+                v = ",".join(str(x) for x in v)  # the CLI's X,Y (its parser says what is wrong with it)
+            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+                raise InputError(f"{flag} must be {'X,Y [m]' if how == 'xy' else 'a number'}, got {str(v)[:40]}")
+            text = str(v).strip()
+            if text == "":
+                continue
+            argv.append(f"{flag}={text[:100]}")
+    return build_parser().parse_args(argv)
+
+
+def check_options(kind: str, options: dict | None) -> dict:
+    """A job's options checked by the CLI's own checks (``casp place`` / ``casp dryrun``): the
+    options as given (empty values dropped), or the CLI's one-line InputError naming the flag."""
+    if kind == "place":
+        place_kwargs(options)
+    elif kind == "dryrun":
+        dryrun_options(options)
+    return {k: v for k, v in (options or {}).items() if v is not None and v != ""}
+
+
+def place_kwargs(options: dict | None) -> dict:
+    """A check's options -> the keyword arguments of :func:`casp_twin.placement.place`, as
+    ``casp place`` passes them (its defaults for every option not given)."""
+    from ..cli import place_kwargs as _kw
+
+    return _kw(_cli_args("place", options))
+
+
+def dryrun_options(options: dict | None):
+    """A dry run's options -> the :class:`DryRunOptions` of ``casp dryrun`` (its defaults for every
+    option not given), writing into the job's own directory (``--force``)."""
+    from ..cli import dryrun_options as _opt
+
+    opt = _opt(_cli_args("dryrun", options))
+    opt.force = True
+    return opt
+
+
+def dryrun_options_of_check(options: dict) -> dict:
+    """The dry run of a checked motion places it as the check did: its safety, margin, prefer,
+    robot (robot_1's role) and an explicit snap carry over."""
+    o = {k: options[k] for k in ("safety", "margin", "prefer") if k in options}
+    rb = options.get("robot")
+    if rb:
+        o["robot"] = rb[0] if isinstance(rb, list) else rb
+    if options.get("snap") is True:
+        o["snap"] = True
+    o["simulate"] = True
+    return check_options("dryrun", o)
+
+
+def check_placement(cell_path, motion_path, out_dir: Path, progress=None, options: dict | None = None) -> dict:
+    """The placement of ``casp place --json`` with ``options`` (one or two robots, as the CLI
+    dispatches them), written to ``out_dir/placement.json``, with the start slice's heatmap for
+    one robot."""
     from ..models.cell import load_cell as _load_cell
     from ..models.motion import load_motion
     from ..outputs.files import atomic_write_text, dumps_strict
@@ -100,8 +198,8 @@ def check_placement(cell_path, motion_path, out_dir: Path, progress=None) -> dic
     _say(progress, f"placement of {motion.name} in {cell.name} ...")
     from ..placement import place
 
-    # casp place's defaults (the CLI's placement of every set-up: one robot or a two_robot block)
-    res = place(cell, motion, step=0.001, safety=1.0, snap=None, fallbacks=True, collision=True, margin=0.02)
+    # casp place's options and defaults (the CLI's placement of every set-up: one robot or a two_robot block)
+    res = place(cell, motion, **place_kwargs(options))
     out = res.to_json(cell)
     if motion.two_robot is not None:
         out.setdefault("two_robot_mode", motion.two_robot.mode)
@@ -121,11 +219,10 @@ def check_placement(cell_path, motion_path, out_dir: Path, progress=None) -> dic
 
 
 def run_dry_run(cell_path, motion_path, out_dir: Path, options: dict | None = None, progress=None) -> dict:
-    """The dry run of ``casp dryrun`` into ``out_dir``; the verdict is the report's first line."""
-    from ..dryrun import DryRunOptions, run_dryrun
+    """The dry run of ``casp dryrun`` with ``options`` into ``out_dir``; the verdict is the report's first line."""
+    from ..dryrun import run_dryrun
 
-    o = options or {}
-    opt = DryRunOptions(seed=int(o.get("seed", 0)), simulate=bool(o.get("simulate", True)), force=True)
+    opt = dryrun_options(options)
     res = run_dryrun(str(cell_path), str(motion_path), out_dir, opt, progress=progress)
     return {"ok": bool(res.ok), "reason": res.reason, "verdict": report_verdict(Path(out_dir) / "report.md"),
             "files": sorted(str(Path(v).name) for v in res.files.values())}

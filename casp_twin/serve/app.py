@@ -146,24 +146,9 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         job["files"] = ws.files(jid)
         return job
 
-    def options_of(body: dict) -> dict:
-        o = body.get("options") or {}
-        if not isinstance(o, dict):
-            raise InputError("options must be a mapping (seed, simulate)")
-        out: dict[str, Any] = {}
-        if "seed" in o:
-            s = o["seed"]
-            if not (isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= 4294967294):
-                raise InputError(f"options.seed must be an integer in 0..4294967294, got {str(s)[:40]}")
-            out["seed"] = s
-        if "simulate" in o:
-            if not isinstance(o["simulate"], bool):
-                raise InputError("options.simulate must be true or false")
-            out["simulate"] = o["simulate"]
-        extra = set(o) - {"seed", "simulate"}
-        if extra:
-            raise InputError(f"options.{sorted(extra)[0][:40]} is not an option; allowed: seed, simulate")
-        return out
+    def options_of(body: dict, kind: str) -> dict:
+        """A job's options, checked by the CLI's own checks of casp place / casp dryrun."""
+        return actions.check_options(kind, body.get("options"))
 
     def submit(kind: str, data: dict, motion, options: dict) -> dict:
         return runner.submit(kind, actions.motion_yaml(data), motion.name, options)
@@ -208,7 +193,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
     async def api_place(request: Request):
         body = await json_body(request)
         data, m = motion_of(body)
-        return JSONResponse(submit("place", data, m, {}), status_code=202)
+        return JSONResponse(submit("place", data, m, options_of(body, "place")), status_code=202)
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, summary="Start a job: kind dryrun (default) or place",
               description="Body: {\"kind\": \"dryrun\", \"motion\"|\"yaml\"|\"example\": ..., \"options\": {\"seed\": 0, \"simulate\": true}}")
@@ -218,7 +203,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         kind = body.get("kind", "dryrun")
         if kind not in ("dryrun", "place"):
             raise InputError(f"kind must be one of dryrun, place, got {str(kind)[:40]!r}")
-        return JSONResponse(submit(kind, data, m, options_of(body)), status_code=202)
+        return JSONResponse(submit(kind, data, m, options_of(body, kind)), status_code=202)
 
     @app.get("/api/jobs", tags=["jobs"], summary="Every job, newest first (filter: state, kind, verdict, q)")
     def api_jobs(state: str | None = None, kind: str | None = None, verdict: str | None = None, q: str | None = None,
@@ -315,10 +300,11 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         return page(request, "runs.html", jobs=jobs, f={"state": state or "", "kind": kind or "", "verdict": verdict or "",
                                                         "q": q or "", "sort": sort, "desc": desc})
 
-    def form_page(request: Request, data: dict, error: str | None = None, status: int = 200, note: str | None = None, partial=False):
+    def form_page(request: Request, data: dict, error: str | None = None, status: int = 200, note: str | None = None, partial=False,
+                  form: dict | None = None):
         view = forms.motion_view(data)
         ctx = {"v": view, "error": error, "error_field": forms.error_field(error) if error else None, "note": note,
-               "forms": forms}
+               "forms": forms, "o": forms.options_view(form)}
         return page(request, "form_body.html" if partial else "form.html", status=status, **ctx)
 
     @app.get("/new", response_class=HTMLResponse, include_in_schema=False)
@@ -368,7 +354,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
             except InputError as e:
                 error = str(e)
         return form_page(request, data, error=error, note="valid: ready to check and run" if op == "validate" and not error else None,
-                         partial=True)
+                         partial=True, form=f)
 
     @app.post("/ui/upload", response_class=HTMLResponse, include_in_schema=False)
     async def ui_upload(request: Request):
@@ -414,11 +400,11 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         kind = "place" if f.get("op") == "place" else "dryrun"
         try:
             m = actions.validate_motion(data, "motion")
-            opts = {"simulate": f.get("simulate", "on") == "on"}
+            opts = actions.check_options(kind, forms.options_of_form(f, kind))
             job = submit(kind, data, m, opts)
         except InputError as e:
             status = 429 if isinstance(e, BusyError) else 200
-            return form_page(request, data, error=str(e), partial=True, status=status)
+            return form_page(request, data, error=str(e), partial=True, status=status, form=f)
         return Response(status_code=204, headers={"HX-Redirect": f"/jobs/{job['id']}"})
 
     @app.post("/ui/suggest/{jid}/{k}", include_in_schema=False)
@@ -431,7 +417,7 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         data = actions.parse_motion_yaml((ws.job_dir(jid) / "motion.yaml").read_text(encoding="utf-8"))
         data = actions.apply_suggestion(data, sugs[k])
         m = actions.validate_motion(data, "motion")
-        job = submit("place", data, m, {})
+        job = submit("place", data, m, ws.read_job(jid).get("options") or {})
         return RedirectResponse(f"/jobs/{job['id']}", status_code=303)
 
     @app.post("/ui/jobs/{jid}/{what}", include_in_schema=False)
@@ -443,7 +429,9 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
             return RedirectResponse(f"/jobs/{runner.rerun(jid)['id']}", status_code=303)
         if what == "dryrun":  # the dry run of a checked motion
             text = (ws.job_dir(jid) / "motion.yaml").read_text(encoding="utf-8")
-            job = runner.submit("dryrun", text, ws.read_job(jid).get("motion", ""), {"simulate": True})
+            old = ws.read_job(jid)
+            opts = actions.dryrun_options_of_check(old.get("options") or {}) if old.get("kind") == "place" else {"simulate": True}
+            job = runner.submit("dryrun", text, old.get("motion", ""), opts)
             return RedirectResponse(f"/jobs/{job['id']}", status_code=303)
         return _err(404, "no such action")
 

@@ -55,8 +55,6 @@ def _vec(form, prefix: str, keys: str) -> list | None:
 
 def form_to_motion(form: dict[str, str]) -> dict:
     """The motion dict of a submitted form (keys in the motion file's order)."""
-    import yaml
-
     d: dict[str, Any] = {"name": form.get("name", "").strip()}
     if form.get("description", "").strip():
         d["description"] = form["description"].strip()
@@ -64,7 +62,7 @@ def form_to_motion(form: dict[str, str]) -> dict:
         d["start"] = {"z_m": [_num(form.get("z_lo", "")), _num(form.get("z_hi", ""))]}
     else:
         d["start"] = {"z_m": _num(form.get("z_m", ""))}
-    if form.get("fixture_on", "on") == "on":
+    if form.get("fixture_on", "on") != "off":
         fx: dict[str, Any] = {}
         if form.get("fixture_name", "").strip():
             fx["name"] = form["fixture_name"].strip()
@@ -80,12 +78,9 @@ def form_to_motion(form: dict[str, str]) -> dict:
             sp[k] = v
     if sp:
         d["specimen"] = sp
-    two = form.get("two_robot", "").strip()
-    if two:
-        try:
-            d["two_robot"] = yaml.safe_load(two)
-        except yaml.YAMLError:
-            d["two_robot"] = two  # the parser names the field and the rule
+    tr = two_robot_of_form(form)
+    if tr is not None:
+        d["two_robot"] = tr
     paths = []
     for i in _indices(form, r"lp-(\d+)-kind"):
         p = f"lp-{i}-"
@@ -143,8 +138,6 @@ def _indices(form, pattern: str) -> list[int]:
 
 def motion_view(d: dict) -> dict:
     """A motion dict (as read from YAML) -> the values the form template shows."""
-    import yaml
-
     d = d if isinstance(d, dict) else {}
     z = (d.get("start") or {}).get("z_m") if isinstance(d.get("start"), dict) else None
     fx = d.get("fixture") if isinstance(d.get("fixture"), dict) else None
@@ -160,7 +153,7 @@ def motion_view(d: dict) -> dict:
         "fixture_height": (fx or {}).get("height_m", ""),
         "material": sp.get("material", "") if isinstance(sp.get("material", ""), str) else "",
         "specimen_length_m": sp.get("length_m", ""), "specimen_diameter_m": sp.get("diameter_m", ""),
-        "two_robot": yaml.safe_dump(d["two_robot"], sort_keys=False, default_flow_style=None).strip() if d.get("two_robot") else "",
+        "tr": two_robot_view(d.get("two_robot")),
         "paths": [],
     }
     for lp in d.get("load_paths") or []:
@@ -216,12 +209,20 @@ def error_path(message: str) -> list:
 
 def error_field(message: str) -> str:
     """The form field (its id) that shows a parser message; ``form`` for the form as a whole."""
+    m = re.match(r"^(?:casp \w+: argument )?(--[a-z-]+)", message or "") or re.match(r"^options\.([a-z_]+) ", message or "")
+    if m:
+        from .actions import OPTION_OF_FLAG
+
+        name = OPTION_OF_FLAG.get(m.group(1), m.group(1))
+        return f"opt-{name}" if name in OPTION_OF_FLAG.values() else "options"
     p = error_path(message)
     if not p:
         return "form"
     top = p[0]
-    if top in ("name", "description", "two_robot"):
+    if top in ("name", "description"):
         return top
+    if top == "two_robot":
+        return _two_robot_field(p[1:])
     if top == "start":
         return "start"
     if top == "fixture":
@@ -250,3 +251,175 @@ def error_field(message: str) -> str:
             return f"lp-{i}-t"
         return f"lp-{i}"
     return "form"
+
+
+# ---------------------------------------------------------------------- the two_robot block
+TWO_ROBOT_MODES = ["", "shared", "opposed", "independent"]
+ROBOT_ROLES = ["", "robot_1", "robot_2", "any"]
+ROTATIONS = "0, 90, 180, 270"
+
+
+def _list(text: str) -> list | None:
+    """A comma-separated list of numbers (``0, -15, 15``) -> [0, -15, 15]; None when empty."""
+    s = (text or "").strip().strip("[]")
+    if not s:
+        return None
+    return [_num(x) for x in s.split(",")]
+
+
+def _opt_vec(form, prefix: str) -> list | None:
+    """Three fields ``PREFIX-x``, ``-y``, ``-z``: the vector, None when all are empty."""
+    vals = [_num(form.get(f"{prefix}-{k}", "")) for k in "xyz"]
+    return None if all(v is None for v in vals) else [0 if v is None else v for v in vals]
+
+
+def two_robot_of_form(form: dict[str, str]) -> dict | None:
+    """The ``two_robot`` block of the form's fields (``tr-...``), only the chosen mode's fields
+    (keys in the order of docs/two-robot.md); None for a one-robot test."""
+    mode = form.get("tr-mode", "").strip()
+    if not mode:
+        return None
+    d: dict[str, Any] = {"mode": mode}
+    if mode == "shared":
+        yk: dict[str, Any] = {}
+        if form.get("tr-yoke_kind") == "points":
+            yk["grip_points_m"] = [_opt_vec(form, "tr-g1") or [0, 0, 0], _opt_vec(form, "tr-g2") or [0, 0, 0]]
+        elif _num(form.get("tr-span_m", "")) is not None:
+            yk["span_m"] = _num(form["tr-span_m"])
+        if _num(form.get("tr-mass_kg", "")) is not None:
+            yk["mass_kg"] = _num(form["tr-mass_kg"])
+        if yk:
+            d["yoke"] = yk
+        if form.get("tr-split_kind") == "fixed":
+            d["split"] = [_num(form.get("tr-split_a", "")), _num(form.get("tr-split_b", ""))]
+        else:
+            d["split"] = "optimal"
+    elif mode == "opposed":
+        g1, g2 = _num(form.get("tr-grip1", "")), _num(form.get("tr-grip2", ""))
+        if g1 is not None and g2 is not None:
+            d["grip_length_m"] = [g1, g2]
+        elif g1 is not None or g2 is not None:
+            d["grip_length_m"] = g1 if g1 is not None else g2
+        sr: dict[str, Any] = {}
+        for key in ("yaw_deg", "roll_deg"):
+            v = _list(form.get(f"tr-{key}", ""))
+            if v is not None:
+                sr[key] = v
+        if _num(form.get("tr-grid_m", "")) is not None:
+            sr["grid_m"] = _num(form["tr-grid_m"])
+        if sr:
+            d["search"] = sr
+    elif mode == "independent":
+        c: dict[str, Any] = {}
+        if form.get("tr-c-name", "").strip():
+            c["name"] = form["tr-c-name"].strip()
+        c["size_m"] = _opt_vec(form, "tr-c-size") or [0, 0, 0]
+        for key, val in (("center_m", _opt_vec(form, "tr-c-center")), ("mass_kg", _num(form.get("tr-c-mass_kg", "")))):
+            if val is not None:
+                c[key] = val
+        if form.get("tr-c-material", "").strip():
+            c["material"] = form["tr-c-material"].strip()
+        rots = _list(form.get("tr-c-rotations", ""))
+        if rots is not None:
+            c["rotations_deg"] = rots
+        d["component"] = c
+        for rob in ("robot_1", "robot_2"):
+            q = f"tr-{rob}"
+            d[rob] = {"point_m": _opt_vec(form, f"{q}-point") or [0, 0, 0],
+                      "grip": {"diameter_m": _num(form.get(f"{q}-grip_d", "")), "length_m": _num(form.get(f"{q}-grip_l", ""))}}
+    return d
+
+
+def _xyz(v) -> list:
+    return [_at(v, k) for k in range(3)]
+
+
+def _csv(v) -> str:
+    return ", ".join(str(x) for x in v) if isinstance(v, list) else ("" if v is None else str(v))
+
+
+def two_robot_view(tr: Any) -> dict:
+    """A ``two_robot`` block (or None) -> the values of the form's two-robot fields."""
+    t = tr if isinstance(tr, dict) else {}
+    yk = t.get("yoke") if isinstance(t.get("yoke"), dict) else {}
+    gp = yk.get("grip_points_m") if isinstance(yk.get("grip_points_m"), list) else []
+    sp = t.get("split", "optimal")
+    gl = t.get("grip_length_m")
+    sr = t.get("search") if isinstance(t.get("search"), dict) else {}
+    c = t.get("component") if isinstance(t.get("component"), dict) else {}
+    v: dict[str, Any] = {
+        "mode": t.get("mode", "") if isinstance(t.get("mode", ""), str) else "",
+        "yoke_kind": "points" if "grip_points_m" in yk else "span", "span_m": yk.get("span_m", ""),
+        "g1": _xyz(_at(gp, 0) or None), "g2": _xyz(_at(gp, 1) or None), "mass_kg": yk.get("mass_kg", ""),
+        "split_kind": "fixed" if isinstance(sp, list) else "optimal",
+        "split_a": _at(sp, 0) if isinstance(sp, list) else "", "split_b": _at(sp, 1) if isinstance(sp, list) else "",
+        "grip1": _at(gl, 0) if isinstance(gl, list) else ("" if gl is None else gl),
+        "grip2": _at(gl, 1) if isinstance(gl, list) else "",
+        "yaw_deg": _csv(sr.get("yaw_deg")), "roll_deg": _csv(sr.get("roll_deg")), "grid_m": sr.get("grid_m", ""),
+        "c_name": c.get("name", ""), "c_size": _xyz(c.get("size_m")), "c_center": _xyz(c.get("center_m")),
+        "c_mass_kg": c.get("mass_kg", ""), "c_material": c.get("material", ""),
+        "c_rotations": _csv(c.get("rotations_deg")) if "rotations_deg" in c else ("" if t else ROTATIONS),
+    }
+    for rob in ("robot_1", "robot_2"):
+        r = t.get(rob) if isinstance(t.get(rob), dict) else {}
+        g = r.get("grip") if isinstance(r.get("grip"), dict) else {}
+        v[rob] = {"point": _xyz(r.get("point_m")), "grip_d": g.get("diameter_m", ""), "grip_l": g.get("length_m", "")}
+    return v
+
+
+def _two_robot_field(p: list) -> str:
+    """The form field of a parser message about ``two_robot...`` (path after ``two_robot``)."""
+    if not p:
+        return "two_robot"
+    k = p[0]
+    sub = p[1] if len(p) > 1 else None
+    if k == "yoke":
+        return {"span_m": "tr-span_m", "grip_points_m": "tr-grip_points", "mass_kg": "tr-mass_kg"}.get(sub, "tr-yoke")
+    if k == "search":
+        return {"yaw_deg": "tr-yaw_deg", "roll_deg": "tr-roll_deg", "grid_m": "tr-grid_m"}.get(sub, "tr-search")
+    if k == "component":
+        return {"size_m": "tr-c-size", "center_m": "tr-c-center", "mass_kg": "tr-c-mass_kg", "rotations_deg": "tr-c-rotations",
+                "name": "tr-c-name", "material": "tr-c-material"}.get(sub, "tr-component")
+    if k in ("robot_1", "robot_2"):
+        return f"tr-{k}-point" if sub == "point_m" else f"tr-{k}-grip" if sub == "grip" else f"tr-{k}"
+    return {"mode": "tr-mode", "split": "tr-split", "grip_length_m": "tr-grip_length"}.get(k, "two_robot")
+
+
+# ---------------------------------------------------------------------- options of a check and a dry run
+#: the option fields of the form (``opt-NAME``), in the CLI's names: (name, label, placeholder)
+CHECK_OPTION_FIELDS = [
+    ("safety", "safety (capacity margin)", "1.0"), ("margin", "collision clearance [m]", "0.02"),
+    ("prefer", "prefer X,Y [m] (cell)", "e.g. 3.0,0.5"),
+]
+DRYRUN_OPTION_FIELDS = [
+    ("seed", "planner seed", "0"), ("velocity_scale", "velocity scale (0, 1]", "1.0"),
+    ("insert_speed", "insert speed [m/s]", "0.1"), ("clamp_s", "clamp dwell [s]", "2.0"), ("release_s", "release dwell [s]", "1.0"),
+]
+SNAP_CHOICES = [("", "CLI default (check: anywhere; dry run: slot crossings)"), ("on", "on the slot crossings"), ("off", "anywhere")]
+
+
+def options_of_form(form: dict[str, str], kind: str) -> dict:
+    """The options of a check (``place``) or dry run (``dryrun``) from the form's ``opt-`` fields,
+    as the API takes them (empty fields: the CLI's defaults)."""
+    names = [n for n, _, _ in CHECK_OPTION_FIELDS] + ([n for n, _, _ in DRYRUN_OPTION_FIELDS] if kind == "dryrun" else [])
+    o: dict[str, Any] = {}
+    for n in names:
+        v = form.get(f"opt-{n}", "").strip()
+        if v:
+            o[n] = v
+    snap = form.get("opt-snap", "")
+    if snap in ("on", "off") and not (kind == "place" and snap == "off"):
+        o["snap"] = snap == "on"
+    rb = form.get("opt-robot", "").strip()
+    if rb:
+        o["robot"] = rb if kind == "dryrun" else [rb]
+    if kind == "dryrun":
+        o["simulate"] = form.get("simulate") == "on" if "simulate_shown" in form else True
+    return o
+
+
+def options_view(form: dict[str, str] | None) -> dict:
+    f = form or {}
+    v = {k[4:]: val for k, val in f.items() if k.startswith("opt-")}
+    v["simulate"] = f.get("simulate") == "on" if "simulate_shown" in f else True
+    return v

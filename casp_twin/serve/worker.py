@@ -47,7 +47,7 @@ def main(argv: list[str]) -> int:
     kind = job["kind"]
     try:
         if kind == "place":
-            pj = actions.check_placement(job["cell"], d / "motion.yaml", out, progress)
+            pj = actions.check_placement(job["cell"], d / "motion.yaml", out, progress, job.get("options"))
             res = {"feasible": bool(pj.get("feasible")), "min_margin": pj.get("min_margin"),
                    "limiting_joint": pj.get("limiting_joint"), "robot": pj.get("robot"), "message": pj.get("message")}
         elif kind == "dryrun":

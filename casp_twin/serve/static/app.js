@@ -58,6 +58,7 @@
     if (!el.name) { return; }
     if (/-type$/.test(el.name) && el.closest(".crit")) { el.closest(".crit").setAttribute("data-type", el.value); }
     if (/^lp-\d+-kind$/.test(el.name) && el.closest(".load-path")) { el.closest(".load-path").setAttribute("data-kind", el.value); }
+    if (el.name === "tr-mode" && el.closest(".two-robot")) { el.closest(".two-robot").setAttribute("data-mode", el.value); }
   });
   document.addEventListener("click", function (ev) {
     var b = ev.target.closest && ev.target.closest("#btn-download");
