@@ -186,3 +186,51 @@ def test_a_person_enters_the_case_study_checks_it_and_runs_it_to_go(server, page
     assert page.locator(".cmp-table tr.differs").count() >= 1  # a check and a dry run differ in kind
     _shot(page, "compare", tmp_path, full_page=False)
     assert errors == [], errors
+
+
+def test_a_two_robot_example_is_entered_and_checked_the_same_way(server, page, tmp_path):
+    """tensile_60kN_shared from the examples: its two_robot block as fields, an option of the
+    check, the check: feasible on both robots (casp place: margin 1.34)."""
+    url, ws = server
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(f"{m.type}: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+    page.set_viewport_size({"width": 1280, "height": 900})
+    page.goto(url + "/new")
+    page.click("a[href='/new?example=tensile_60kN_shared']")
+    page.wait_for_selector("#two-robot[data-mode='shared']")
+    assert page.locator("[name='tr-mode']").input_value() == "shared"
+    assert page.locator("[name='tr-span_m']").is_visible() and page.locator("[name='tr-span_m']").input_value() == "1.0"
+    assert page.locator("[name='tr-mass_kg']").input_value() == "50"
+    assert page.locator("[name='tr-split_kind'][value='optimal']").is_checked()
+    assert not page.locator("[name='tr-grip1']").is_visible() and not page.locator("[name='tr-c-size-x']").is_visible()
+    page.select_option("[name='tr-mode']", "independent")  # each mode shows its own fields
+    assert page.locator("[name='tr-c-size-x']").is_visible() and not page.locator("[name='tr-span_m']").is_visible()
+    page.select_option("[name='tr-mode']", "shared")
+    page.fill("[name='tr-span_m']", "9")
+    page.click("#btn-validate")
+    err = page.wait_for_selector(".field-error[data-field='tr-span_m']")
+    assert "two_robot.yoke.span_m must be in [0.05, 6] m" in err.inner_text()
+    page.fill("[name='tr-span_m']", "1.0")
+    page.fill("[name='opt-safety']", "0")
+    page.click("#btn-check")
+    err = page.wait_for_selector(".field-error[data-field='opt-safety']")
+    assert err.inner_text() == "--safety must be in [0.001, 100] (casp's documented bound), got 0"
+    page.fill("[name='opt-safety']", "1.2")
+    page.click("#btn-validate")
+    page.wait_for_selector(".note:has-text('valid: ready')")
+    page.locator("#two-robot").scroll_into_view_if_needed()
+    _shot(page, "form_two_robot", tmp_path, full_page=False)
+    page.click("#btn-check")
+    page.wait_for_url("**/jobs/*")
+    page.wait_for_selector("#verdict", timeout=600_000)
+    assert page.locator("#verdict h2").inner_text() == "It fits"
+    assert "safety 1.2" in page.locator("#job-options").inner_text()
+    jid = page.url.rstrip("/").split("/")[-1]
+    import json
+
+    pj = json.loads((ws / "jobs" / jid / "out" / "placement.json").read_text(encoding="utf-8"))
+    assert pj["feasible"] and pj["two_robot_mode"] == "shared" and pj["safety"] == 1.2
+    assert pj["min_margin"] > 1.2 and [r["robot"] for r in pj["robots"]] == ["robot_1", "robot_2"]
+    _shot(page, "placement_two_robot", tmp_path)
+    assert errors == [], errors

@@ -189,14 +189,18 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
         return PlainTextResponse(actions.motion_yaml(data), media_type="application/x-yaml",
                                  headers={"Content-Disposition": f'attachment; filename="{render.safe_filename(m.name)}.yaml"'})
 
-    @app.post("/api/place", tags=["jobs"], status_code=202, summary="Check the placement (a job of kind place)")
+    @app.post("/api/place", tags=["jobs"], status_code=202, summary="Check the placement (a job of kind place)",
+              description="Body: a motion and \"options\" of casp place (safety, margin, prefer, snap, robot; docs/api.md).")
     async def api_place(request: Request):
         body = await json_body(request)
         data, m = motion_of(body)
         return JSONResponse(submit("place", data, m, options_of(body, "place")), status_code=202)
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, summary="Start a job: kind dryrun (default) or place",
-              description="Body: {\"kind\": \"dryrun\", \"motion\"|\"yaml\"|\"example\": ..., \"options\": {\"seed\": 0, \"simulate\": true}}")
+              description="Body: {\"kind\": \"dryrun\", \"motion\"|\"yaml\"|\"example\": ..., \"options\": {...}}. Options of "
+                          "kind dryrun (casp dryrun's): seed, simulate, velocity_scale, insert_speed, clamp_s, release_s, safety, "
+                          "margin, prefer, snap, robot; of kind place (casp place's): safety, margin, prefer, snap, robot. "
+                          "Checked by the CLI's own checks: 422 with the CLI's message and the field (docs/api.md).")
     async def api_submit(request: Request):
         body = await json_body(request)
         data, m = motion_of(body)
