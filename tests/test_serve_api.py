@@ -575,6 +575,8 @@ def test_the_forms_options_go_with_the_job_and_a_bad_one_shows_at_its_field(tmp_
         jid = r.headers["hx-redirect"].rsplit("/", 1)[1]
         assert c.get(f"/api/jobs/{jid}").json()["options"] == {"safety": "1.1", "prefer": "3.0,0.5", "snap": True, "robot": ["robot_1"]}
         assert "<code>safety 1.1</code>" in c.get(f"/jobs/{jid}").text
+        again = _form_of(c.get(f"/new?job={jid}").text)  # "Edit this test" keeps the options
+        assert (again["opt-safety"], again["opt-prefer"], again["opt-snap"], again["opt-robot"]) == ("1.1", "3.0,0.5", "on", "robot_1")
         # the dry run of the checked motion places it as the check did
         r = c.post(f"/ui/jobs/{jid}/dryrun", follow_redirects=False)
         did = r.headers["location"].rsplit("/", 1)[1]

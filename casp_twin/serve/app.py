@@ -313,15 +313,17 @@ def create_app(workspace, cell=None, token: str | None = None, max_running: int 
 
     @app.get("/new", response_class=HTMLResponse, include_in_schema=False)
     def page_new(request: Request, example: str | None = None, job: str | None = None):
+        opts = None
         if example:
             data = actions.example_dict(example)
             note = f"started from the bundled example {example}"
         elif job:
             data = actions.parse_motion_yaml((ws.job_dir(job) / "motion.yaml").read_text(encoding="utf-8"))
             note = f"the motion of run {job}"
+            opts = forms.options_form_of_job(ws.read_job(job).get("options") or {})
         else:
             data, note = forms.blank_motion(), None
-        return form_page(request, data, note=note)
+        return form_page(request, data, note=note, form=opts)
 
     async def form_data(request: Request) -> dict[str, str]:
         f = await request.form()

@@ -418,7 +418,25 @@ def options_of_form(form: dict[str, str], kind: str) -> dict:
     return o
 
 
+def options_form_of_job(options: dict) -> dict[str, str]:
+    """A job's options (as the API took them) as the form's ``opt-`` fields (to edit the test again)."""
+    f: dict[str, str] = {}
+    for k, v in (options or {}).items():
+        if k == "snap":
+            f["opt-snap"] = "on" if v else "off"
+        elif k == "simulate":
+            f["simulate_shown"] = "1"
+            if v:
+                f["simulate"] = "on"
+        elif isinstance(v, list):
+            f[f"opt-{k}"] = str(v[0]) if k == "robot" else ",".join(str(x) for x in v)
+        else:
+            f[f"opt-{k}"] = str(v)
+    return f
+
+
 def options_view(form: dict[str, str] | None) -> dict:
+    """The values of the form's option fields (``opt-NAME`` -> NAME; ``simulate`` on by default)."""
     f = form or {}
     v = {k[4:]: val for k, val in f.items() if k.startswith("opt-")}
     v["simulate"] = f.get("simulate") == "on" if "simulate_shown" in f else True
