@@ -107,13 +107,13 @@ OPTION_OF_FLAG = {f: n for spec in (PLACE_OPTIONS, DRYRUN_OPTIONS) for n, (f, _)
 def _cli_args(kind: str, options: dict | None):
     """The options of a job as the CLI's parsed arguments of ``casp place`` / ``casp dryrun``
     (the CLI's parser: its names, defaults and type errors)."""
-    from ..cli import build_parser
+    from ..cli_options import parse_options
 
     spec = PLACE_OPTIONS if kind == "place" else DRYRUN_OPTIONS
     o = options or {}
     if not isinstance(o, dict):
         raise InputError(f"options must be a mapping ({', '.join(spec)})")
-    argv = [{"place": "place", "dryrun": "dryrun"}[kind], "--cell", "-", "--motion", "-"] + (["--out", "-"] if kind == "dryrun" else [])
+    argv = ["--cell", "-", "--motion", "-"] + (["--out", "-"] if kind == "dryrun" else [])
     for name, v in o.items():
         if name not in spec:
             raise InputError(f"options.{str(name)[:40]} is not an option of a {kind} job; allowed: {', '.join(spec)}")
@@ -139,7 +139,7 @@ def _cli_args(kind: str, options: dict | None):
             if text == "":
                 continue
             argv.append(f"{flag}={text[:100]}")
-    return build_parser().parse_args(argv)
+    return parse_options(kind, argv)
 
 
 def check_options(kind: str, options: dict | None) -> dict:
@@ -155,7 +155,7 @@ def check_options(kind: str, options: dict | None) -> dict:
 def place_kwargs(options: dict | None) -> dict:
     """A check's options -> the keyword arguments of :func:`casp_twin.placement.place`, as
     ``casp place`` passes them (its defaults for every option not given)."""
-    from ..cli import place_kwargs as _kw
+    from ..cli_options import place_kwargs as _kw
 
     return _kw(_cli_args("place", options))
 
@@ -163,7 +163,7 @@ def place_kwargs(options: dict | None) -> dict:
 def dryrun_options(options: dict | None):
     """A dry run's options -> the :class:`DryRunOptions` of ``casp dryrun`` (its defaults for every
     option not given), writing into the job's own directory (``--force``)."""
-    from ..cli import dryrun_options as _opt
+    from ..cli_options import dryrun_options as _opt
 
     opt = _opt(_cli_args("dryrun", options))
     opt.force = True
