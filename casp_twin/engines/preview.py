@@ -26,8 +26,6 @@ animation recording, the self-contained page and its overlay script.
 from __future__ import annotations
 
 import base64
-import html
-import json
 import math
 import os
 import subprocess
@@ -38,6 +36,7 @@ import numpy as np
 
 from ..errors import CaspError, InputError
 from ..kernels import kinematics as _kin
+from ..outputs.text import html_text, json_for_script
 
 _COLORS = {
     "robot_1": 0xF28C28,  # KUKA orange
@@ -359,7 +358,7 @@ class _SceneRecorder:
         # inlined, so the page opens offline
         return (
             "<!DOCTYPE html>\n<html>\n<head><meta charset=utf-8><title>"
-            + html.escape(" ".join(str(title).split()), quote=True)  # user text (a motion's name): never markup
+            + html_text(title)  # user text (a motion's name): never markup
             + "</title>\n<style>body {margin: 0;} #meshcat-pane {width: 100vw; height: 100vh; overflow: hidden;}</style>\n"
             + "</head>\n<body>\n<div id=\"meshcat-pane\"></div>\n<script>\n"
             + js
@@ -855,7 +854,7 @@ def overlay_html(labels: list, timeline: list, force_n: float = 0.0, force_timel
             "force_timeline": force_timeline, "target": None if target is None else [float(v) for v in target]}
     if tracks is not None:
         data["tracks"] = tracks
-    js = json.dumps(data).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    js = json_for_script(data)  # labels hold user names: text set with textContent, never markup
     return (f"<style>{_OVERLAY_CSS}</style>\n<div id=\"casp-labels\"></div><div id=\"casp-overlay\"></div>\n"
             f"<script type=\"application/json\" id=\"casp-overlay-data\">{js}</script>\n<script>{_OVERLAY_JS}</script>\n")
 

@@ -439,20 +439,9 @@ def dumps_strict(obj, **kw) -> str:
 # --------------------------------------------------------------------------- Markdown
 
 
-_MD_SPECIAL = re.compile(r"([\\`*\[\]|])")
-_MD_TAG = re.compile(r"<(?=[A-Za-z/!?])")  # a '<' that could open an HTML tag, comment or declaration
-_MD_ENTITY = re.compile(r"&(?=#?[A-Za-z0-9]+;)")  # an '&' that would start a character reference
-
-
 def md_escape(text) -> str:
-    """User text for a Markdown report: one line; a ``<`` that could open HTML (a letter,
-    ``/``, ``!`` or ``?`` after it) and an ``&`` that would start a character reference as
-    entities; ``\\ ` * [ ] |`` backslash-escaped, so a name can add neither raw HTML, links,
-    images or code nor break a table. A comparison such as ``0.555 < 1`` or ``<= 1 deg`` stays
-    as it is (CommonMark shows it literally)."""
-    s = " ".join(str(text).split())
-    s = _MD_ENTITY.sub("&amp;", s)
-    s = _MD_TAG.sub("&lt;", s)
-    if s.startswith(">"):
-        s = "&gt;" + s[1:]
-    return _MD_SPECIAL.sub(r"\\\1", s)
+    """User text for a Markdown report: :func:`casp_twin.outputs.text.md_text` (the one
+    Markdown rendering of a user string; this name stays for the writers that import it)."""
+    from .text import md_text
+
+    return md_text(text)

@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import InputError
 from ..models.poses import matrix_to_abc
 from .files import atomic_write_text
+from .text import KRL_MSG_MAX, KRL_REPLACED_NOTE, krl_line, krl_replaced, krl_string
 
 PHASE_ORDER = ("approach", "insert", "clamp", "load", "release", "depart", "retreat")
 JOINT_PHASES = ("approach", "retreat")
@@ -450,7 +451,7 @@ def render_krl(prog: KrlProgram) -> tuple[str, str]:
                 src.append(f"    WAIT SEC {_num(s.seconds, 3)}" + (f"  ; {s.comment}" if s.comment else ""))
         elif isinstance(s, KrlHalt):
             # an acknowledgement message (Set_KrlMsg, KSS 8 user messages), then HALT
-            halts.append(s.message.replace('"', "'").replace(";", ",")[:80])  # no quote, no comment start
+            halts.append(krl_string(s.message, KRL_MSG_MAX))  # printable ASCII, no quote, no comment start
             k = len(halts)
             src += [f"    ; {halts[-1]}",
                     f"    CASP_MSG_H{k} = Set_KrlMsg(#QUIT, CASP_MSG{k}, CASP_PAR{k}[], CASP_OPT)  ; message to acknowledge",
@@ -510,7 +511,13 @@ def render_krl(prog: KrlProgram) -> tuple[str, str]:
     if halts:
         dat.append("  DECL KrlMsgOpt_T CASP_OPT={VL_Stop TRUE,Clear_P_Reset TRUE,Log_To_DB FALSE}")
     dat += ["ENDDAT", ""]
-    return "\n".join(src), "\n".join(dat)
+    # every line through the one KRL rendering of user text (names in comments, messages):
+    # printable ASCII only, so no name ends a comment or a string; the header says when a
+    # character was replaced
+    if any(krl_replaced(x) for x in src + dat):
+        for lines, at in ((src, 3 + len(info) - 1), (dat, 3 + len(info) - 1)):
+            lines.insert(at, f"  ; {KRL_REPLACED_NOTE}")
+    return "\n".join(krl_line(x) for x in src), "\n".join(krl_line(x) for x in dat)
 
 
 def write_krl_program(out_dir, prog: KrlProgram):

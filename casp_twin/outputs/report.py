@@ -17,6 +17,7 @@ import numpy as np
 
 from ..procedure.options import CAPACITY_UNCERTAINTY
 from .files import atomic_write_text, dumps_strict, md_escape
+from .text import md_code
 
 if TYPE_CHECKING:
     from ..procedure.options import DryRunOptions, DryRunResult
@@ -90,12 +91,12 @@ def _verdict(res: DryRunResult, opt: DryRunOptions) -> str:
             defs.append("closer than: the clearance, the distance between two bodies")
         return f"**NO-GO**: {md_escape(res.reason)}" + (f" ({'; '.join(defs)})" if defs else "")
     p = n["placement"]
-    line = (f"**GO**: {p['robot']} carries the load path with a capacity margin (static capacity over the required "
+    line = (f"**GO**: {md_escape(p['robot'])} carries the load path with a capacity margin (static capacity over the required "
             f"load) of at least {p['min_margin']:.3f} against the {opt.safety:g} required, every phase keeps the "
             f"{opt.margin:g} m clearance (distance between bodies) and the timing stays within the joint limits.")
     sim = n.get("simulation")
     if sim and not sim.get("specimen_law", True):
-        line += (f" The simulated test (PyBullet) had no specimen law for this motion ({sim.get('material')}): it "
+        line += (f" The simulated test (PyBullet) had no specimen law for this motion ({md_escape(sim.get('material'))}): it "
                  "checked the robot's dynamics, tracking and contacts in every phase, not the load; the placement's "
                  "static margin above is the load check.")
     elif sim:
@@ -207,7 +208,7 @@ def write_report(out: Path, res, opt, plan=None, att=None) -> None:
         L += [
             "| quantity | value |",
             "|---|---|",
-            f"| robot | {p['robot']} |",
+            f"| robot | {md_escape(p['robot'])} |",
             f"| start TCP, base frame | ({', '.join(f'{v:.3f}' for v in sb['xyz'])}) m, A, B, C = ({', '.join(_nz(v, 1) for v in sb['abc_deg'])}) deg |",
             f"| start TCP, cell frame | ({', '.join(f'{v:.3f}' for v in sc['xyz'])}) m |",
             f"| q_start | ({', '.join(_nz(v, 2) for v in p['q_start_deg'])}) deg |",
@@ -219,29 +220,29 @@ def write_report(out: Path, res, opt, plan=None, att=None) -> None:
             "",
         ]
         if p.get("message"):
-            L += [f"Placement: {p['message']}.", ""]
+            L += [f"Placement: {md_escape(p['message'])}.", ""]
     else:
-        L += [f"No feasible placement: {p.get('message') or 'no start pose passes the feasibility check'}.", ""]
+        L += [f"No feasible placement: {md_escape(p.get('message') or 'no start pose passes the feasibility check')}.", ""]
         sugg = p.get("suggestions") or []
         if sugg:
-            L += [f"Suggestions (the same as `{_place_command(n, opt)}`; the motion file is unchanged):", ""]
+            L += [f"Suggestions (the same as {md_code(_place_command(n, opt))}; the motion file is unchanged):", ""]
         for i, s in enumerate(sugg):
             where = ""
             if s.get("robot") and s["strategy"] != "reduce_load":
-                where = f"; {s['robot']} at fixture ({s['fixture_point'][0]:.3f}, {s['fixture_point'][1]:.3f}) m, {s['branch']}"
+                where = f"; {md_escape(s['robot'])} at fixture ({s['fixture_point'][0]:.3f}, {s['fixture_point'][1]:.3f}) m, {s['branch']}"
             if s.get("collision") and s["feasible"]:
-                state = f"carries the loads (capacity margin {_fmt(s['min_margin'])}) but collides, so not feasible: {s['collision']}"
+                state = f"carries the loads (capacity margin {_fmt(s['min_margin'])}) but collides, so not feasible: {md_escape(s['collision'])}"
             elif s.get("collision"):
-                state = f"not feasible (capacity margin {_fmt(s['min_margin'])}), and it collides: {s['collision']}"
+                state = f"not feasible (capacity margin {_fmt(s['min_margin'])}), and it collides: {md_escape(s['collision'])}"
             elif s["feasible"]:
                 state = f"feasible (capacity margin {_fmt(s['min_margin'])})"
             else:
                 state = f"not feasible (capacity margin {_fmt(s['min_margin'])})"
-            L.append(f"{i + 1}. [{s['strategy']}] {s['change']}: {state}{where}")
+            L.append(f"{i + 1}. [{s['strategy']}] {md_escape(s['change'])}: {state}{where}")
         L.append("")
     if n.get("rejected"):
         L += ["Placements tried before this one (they carry the loads, but their dry run fails):", ""]
-        L += [f"- {r['candidate']}: {r['robot']} {r['branch']} at ({', '.join(f'{v:.3f}' for v in r['start_xyz_base'])}) m: {md_escape(r['reason'])}" for r in n["rejected"]]
+        L += [f"- {r['candidate']}: {md_escape(r['robot'])} {r['branch']} at ({', '.join(f'{v:.3f}' for v in r['start_xyz_base'])}) m: {md_escape(r['reason'])}" for r in n["rejected"]]
         L.append("")
     if "heatmap" in n:
         hm = n["heatmap"]
@@ -301,7 +302,7 @@ def write_report(out: Path, res, opt, plan=None, att=None) -> None:
                   f"every sample is checked against the {opt.margin:g} m clearance, these minima are measured on the "
                   "configurations counted in the last column, spread over each phase. Specimen: the jaw is left out while "
                   "it is closed (clamp, load) and reported above while it is open around the specimen.", "",
-                  "| phase | " + " | ".join(objs) + " | measured at |", "|---|" + "---|" * len(objs) + "---:|"]
+                  "| phase | " + " | ".join(md_escape(o) for o in objs) + " | measured at |", "|---|" + "---|" * len(objs) + "---:|"]
             for k in rows:
                 c = n[k].get("clearance") or {}
                 per, lk = c.get("per_object_m") or {}, c.get("per_object_link") or {}
@@ -333,7 +334,7 @@ def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
                  f"the smaller of the two robots') of at least {tp['min_margin']:.3f} against the {opt.safety:g} required, both keep "
                  f"the {opt.margin:g} m clearance (distance between bodies) against each other and everything else at every "
                  f"checked common instant, and the timing stays within each robot's joint limits."
-                 + (f" Closest approach: {mc['robot']} to {mc['object']} in {mc['phase']}, {mc['m']:.3f} m." if mc else ""))
+                 + (f" Closest approach: {md_escape(mc['robot'])} to {md_escape(mc['object'])} in {md_escape(mc['phase'])}, {mc['m']:.3f} m." if mc else ""))
     else:
         L.append(f"**NO-GO**: {md_escape(res.reason)}")
     L += ["", "## Assumptions that bear on the verdict", "",
@@ -344,7 +345,7 @@ def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
           "axis must stay inside the opening).",
           "- Bodies of the set-up (placement.json `two_robot_placement.bodies`, each with its source):"]
     if plan is not None:
-        L += [f"  - `{b.name}` ({b.kind} {', '.join(f'{1000 * v:.0f}' for v in b.params)} mm, {b.role}"
+        L += [f"  - {md_code(b.name)} ({b.kind} {', '.join(f'{1000 * v:.0f}' for v in b.params)} mm, {b.role}"
               + (f", moves with {b.moves_with}'s TCP during the load" if b.moves_with else "") + f"): {md_escape(b.note)}" for b in plan.bodies]
     if n.get("simulation"):
         L.append("- Simulated (PyBullet, casp_twin.sim.two_robot): see section Simulation.")
@@ -370,7 +371,7 @@ def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
               "|---|---|---|---|---|---|---|---|"]
         for p in tp["parts"]:
             w = p["wrench_start_cell"]
-            L.append(f"| {p['robot']} | {p['branch']} | ({', '.join(f'{v:.3f}' for v in p['start_pose_base']['xyz'])}) | "
+            L.append(f"| {md_escape(p['robot'])} | {p['branch']} | ({', '.join(f'{v:.3f}' for v in p['start_pose_base']['xyz'])}) | "
                      f"({', '.join(f'{v:.1f}' for v in p['start_pose_base']['abc_deg'])}) | ({', '.join(f'{v:.2f}' for v in p['q_start_deg'])}) | "
                      f"{p['min_margin']:.3f} ({p['min_margin_step']}, A{p['limiting_joint'] or '-'}) | {p['start_margin']:.3f} / {p['end_margin']:.3f} | "
                      f"f = ({w[0] / 1e3:.2f}, {w[1] / 1e3:.2f}, {w[2] / 1e3:.2f}) kN, t = ({w[3] / 1e3:.2f}, {w[4] / 1e3:.2f}, {w[5] / 1e3:.2f}) kN*m |")
@@ -388,17 +389,17 @@ def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
               "|---|---|---|---:|---:|---:|---:|---:|---:|"]
         for rn, d in n["robots"].items():
             for ph in d["phases"]:
-                L.append(f"| {rn} | {ph['phase']} | {ph['jaw']} | {ph['t_start_s']:.2f} | {ph['duration_s']:.2f} | {ph['joint_path_rad']:.3f} | "
+                L.append(f"| {md_escape(rn)} | {md_escape(ph['phase'])} | {ph['jaw']} | {ph['t_start_s']:.2f} | {ph['duration_s']:.2f} | {ph['joint_path_rad']:.3f} | "
                          f"{ph['tcp_path_m']:.4f} | {ph['max_velocity_ratio']:.3f} | {ph['max_acceleration_ratio']:.3f} |")
         L += ["", f"Total {n['total_s']:.2f} s on both clocks ({n['samples_timed']} samples each, {1000 * opt.period:g} ms apart)."]
         for rn, d in n["robots"].items():
             ld = next((ph for ph in d["phases"] if ph["phase"] == "load" and "speed_error" in ph), None)
             if ld is not None:
-                L.append(f"{rn}'s load: the rate along (or about) each load path's axis within {100 * ld['speed_error']:.4f} % of the "
+                L.append(f"{md_escape(rn)}'s load: the rate along (or about) each load path's axis within {100 * ld['speed_error']:.4f} % of the "
                          "test velocity while cruising (bound 1 %; linear rates measured at its load point: the TCP, or the point it turns about).")
         L.append("")
         L += ["## Sync points", "", "| name | t [s] | waits | what has happened |", "|---|---:|---|---|"]
-        L += [f"| {s['name']} | {s['t_s']:.2f} | {', '.join(s['waits'])} | {md_escape(s['text'])} |" for s in n["sync"]]
+        L += [f"| {md_escape(s['name'])} | {s['t_s']:.2f} | {', '.join(md_escape(w) for w in s['waits'])} | {md_escape(s['text'])} |" for s in n["sync"]]
         L.append("")
         for k, v in (n.get("planning") or {}).items():
             L.append(_planning_line(k, v, opt.planner))
@@ -411,11 +412,11 @@ def _write_set_up_report(out: Path, res, opt, plan, att) -> None:
               f"at its check samples, the load point <= 1 mm apart). A jaw is left out against its own grip while engaged.", ""]
         for rn, tab in (n.get("clearance") or {}).items():
             objs = sorted({o for row in tab for o in row["per_object_m"]})
-            L += [f"**{rn}**", "", "| phase | from [s] | " + " | ".join(objs) + " |", "|---|---:|" + "---|" * len(objs)]
+            L += [f"**{md_escape(rn)}**", "", "| phase | from [s] | " + " | ".join(md_escape(o) for o in objs) + " |", "|---|---:|" + "---|" * len(objs)]
             for row in tab:
                 cells = [f"{row['per_object_m'][o]:.3f} ({(row['per_object_link'].get(o) or '').split('/')[-1]})" if o in row["per_object_m"] else "n/a"
                          for o in objs]
-                L.append(f"| {row['phase']} | {row['t_start_s']:.2f} | " + " | ".join(cells) + " |")
+                L.append(f"| {md_escape(row['phase'])} | {row['t_start_s']:.2f} | " + " | ".join(cells) + " |")
             L.append("")
     sim = n.get("simulation")
     if sim:

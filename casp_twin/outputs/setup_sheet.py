@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..models.setup import SetupPlan
 from .files import robot_role
+from .text import mpl_plain
 
 A4_LANDSCAPE_IN = (11.69, 8.27)
 _WORK = "#d9480f"  # the robot that runs the test
@@ -397,12 +398,10 @@ def write_setup_sheet(
              "Cell, tool, fixture data: the cell and motion files\n(ASSUMPTION / ESTIMATE marked there).",
              fontsize=6.5, color="#555", va="top")
     png, pdf = out / "setup.png", out / "setup.pdf"
-    from matplotlib.text import Text
 
     from .files import atomic_path
 
-    for t in fig.findobj(Text):  # user text (names) is text, never mathtext: '$' is no markup
-        t.set_parse_math(False)
+    mpl_plain(fig)  # user text (names) is text, never mathtext: '$' is no markup
     try:
         with atomic_path(png) as tmp:  # never a truncated sheet under the final name
             fig.savefig(tmp, dpi=dpi, format="png")
@@ -515,7 +514,6 @@ def _write_set_up_sheet(out_dir, cell, motion, plan, sync, programs=None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon, Rectangle
-    from matplotlib.text import Text
 
     from .files import atomic_path
 
@@ -641,8 +639,7 @@ def _write_set_up_sheet(out_dir, cell, motion, plan, sync, programs=None,
         y -= 0.008
     fig.text(0.635, max(y, 0.02), "Positions: cell frame = field corner (0, 0), x along the length, z up. Data: the cell\n"
              "and motion files (ASSUMPTION / ESTIMATE marked there).", fontsize=6, color="#555", va="top")
-    for t in fig.findobj(Text):
-        t.set_parse_math(False)
+    mpl_plain(fig)  # user text (names) is text, never mathtext
     png, pdf = out / "setup.png", out / "setup.pdf"
     try:
         with atomic_path(png) as tmp:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .text import csv_field, md_text, mpl_plain
+
 CSV_COLUMNS = (
     ["t_s", "phase"] + [f"q{i}_rad" for i in range(1, 7)] + [f"tau{i}_Nm" for i in range(1, 7)]
     + ["fx_N", "fy_N", "fz_N", "ta_Nm", "tb_Nm", "tc_Nm", "travel_m", "elongation_m", "twist_rad", "specimen_twist_rad"]
@@ -33,8 +35,8 @@ def write_csv(path, res) -> Path:
         for k in range(c["t"].size):
             num = np.concatenate([c["q"][k], c["tau"][k], c["w"][k], [c["travel"][k], c["elong"][k], c["twist"][k], c["th_spec"][k]], c["defl"][k]])
             m = c["margin"][k]
-            fh.write(f"{c['t'][k]:.4f},{c['phase'][k]}," + ",".join(f"{v:.9g}" for v in num)
-                     + f",{'' if not math.isfinite(m) else f'{m:.6f}'},{c['holds'][k]}\n")
+            fh.write(f"{c['t'][k]:.4f},{csv_field(c['phase'][k])}," + ",".join(f"{v:.9g}" for v in num)
+                     + f",{'' if not math.isfinite(m) else f'{m:.6f}'},{csv_field(c['holds'][k])}\n")
     return path
 
 
@@ -85,6 +87,7 @@ def write_plot(path, res, title: str = "") -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8)
     axes[0, 0].set_title(title or "simulated test: force-displacement")
+    mpl_plain(fig)  # the title and labels hold user names: text, never mathtext
     fig.tight_layout()
     from .files import atomic_path
 
@@ -105,7 +108,7 @@ def report_section(res, retime_rep=None, robot=None) -> str:
     """The report section as markdown."""
     n = res.numbers
     L = [SECTION, ""]
-    L.append(f"**Simulation: {'OK' if res.ok else 'FAILED: ' + res.reason}**")
+    L.append(f"**Simulation: {'OK' if res.ok else 'FAILED: ' + md_text(res.reason)}**")
     L.append("")
     term = n.get("termination")
     if term:
@@ -117,7 +120,7 @@ def report_section(res, retime_rep=None, robot=None) -> str:
         L.append(f"No termination set ended the simulated test: {n['termination_note']}; the whole load path ran.")
     L.append("")
     L += ["| quantity | value |", "|---|---|"]
-    L.append(f"| specimen material | {n.get('material')} |")
+    L.append(f"| specimen material | {md_text(n.get('material'))} |")
     if "peak_force_N" in n:
         L.append(f"| peak force (sensor, at the TCP) | {n['peak_force_N'] / 1e3:.3f} kN at t = {n['peak_force_at_s']:.2f} s (simulation clock) |")
         L.append(f"| peak torque (sensor, at the TCP) | {n['peak_torque_Nm']:.1f} N*m at t = {n['peak_torque_at_s']:.2f} s |")
@@ -162,7 +165,7 @@ def report_section(res, retime_rep=None, robot=None) -> str:
     if res.contacts:
         L += ["Contacts (PyBullet getContactPoints, every step):", ""]
         for ct in res.contacts[:20]:
-            L.append(f"- {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} in {ct['phase']} from t = {ct['t_first_s']:.3f} s "
+            L.append(f"- {md_text(ct['bodies'][0])}/{md_text(ct['links'][0])} - {md_text(ct['bodies'][1])}/{md_text(ct['links'][1])} in {md_text(ct['phase'])} from t = {ct['t_first_s']:.3f} s "
                      f"to {ct['t_last_s']:.3f} s ({ct['steps']} steps), deepest {1000 * ct['min_distance_m']:.1f} mm")
         L.append("")
     L += ["Files: `simulation.csv`, `force_displacement.png`, `simulation.json` (docs/simulation.md).", ""]
@@ -241,9 +244,9 @@ def write_setup_csv(path, res) -> Path:
         cols += [f"{n}_{c}" for c in CSV_PER_ROBOT]
     cols += ["travel_m", "elongation_m", "specimen_force_N", "force_along_N", "capacity_along_N", "criteria_holding"]
     with atomic_open(path, "w") as fh:
-        fh.write(",".join(cols) + "\n")
+        fh.write(",".join(csv_field(x) for x in cols) + "\n")  # robot names are user text
         for k in range(len(rec["t"])):
-            parts = [f"{rec['t'][k]:.4f}"] + [str(x) for x in rec["phase"][k]]
+            parts = [f"{rec['t'][k]:.4f}"] + [csv_field(x) for x in rec["phase"][k]]
             for rr in rec_r:
                 num = np.concatenate([rr["q"][k], rr["tau"][k], rr["w"][k], rr["defl"][k], [rr["travel"][k]]])
                 parts += [f"{v:.9g}" for v in num]
@@ -251,7 +254,7 @@ def write_setup_csv(path, res) -> Path:
                 parts.append("" if not math.isfinite(m) else f"{m:.6f}")
             ck = rec["capacity"][k]
             parts += [f"{rec['travel'][k]:.9g}", f"{rec['elong'][k]:.9g}", f"{rec['F_law'][k]:.9g}", f"{rec['signal'][k]:.9g}",
-                      "" if not math.isfinite(ck) else f"{ck:.6g}", rec["holds"][k]]
+                      "" if not math.isfinite(ck) else f"{ck:.6g}", csv_field(rec["holds"][k])]
             fh.write(",".join(parts) + "\n")
     return path
 
@@ -350,6 +353,7 @@ def _plot_setup(path: Path, motion, names, rec, rec_r, res) -> Path:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, fontsize=8)
     ax.set_title(f"simulated two-robot test ({res['mode']}): {motion.name}")
+    mpl_plain(fig)  # the motion's and the robots' names: text, never mathtext
     fig.tight_layout()
     try:
         with atomic_path(path) as tmp:
@@ -362,7 +366,7 @@ def _plot_setup(path: Path, motion, names, rec, rec_r, res) -> Path:
 def setup_report_section(n: dict, names) -> str:
     """The report section (markdown) of the simulation of a set-up of two or more robots."""
     L = [SECTION + ": two robots", ""]
-    L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + n['reason']}**")
+    L.append(f"**Simulation ({n['mode']}, both robots): {'OK' if n['ok'] else 'FAILED: ' + md_text(n['reason'])}**")
     L.append("")
     e = n.get("end")
     if n["load_simulated"] and e:
@@ -374,7 +378,7 @@ def setup_report_section(n: dict, names) -> str:
     else:
         L.append(f"Outcome: {n['outcome']}.")
     if n["load_simulated"] and n.get("load_note"):
-        L.append(f"Note: {n['load_note']}.")
+        L.append(f"Note: {md_text(n['load_note'])}.")
     L.append("")
     L += ["| robot | peak abs(tau)/tau_max | min margin (load) | max joint error [rad] | max TCP error [mm] | vs g + J^T w |", "|---|---|---|---:|---:|---|"]
     for nm in names:
@@ -382,12 +386,12 @@ def setup_report_section(n: dict, names) -> str:
         mm = f"{r['min_margin']:.3f} (A{r['min_margin_joint']}) at t = {r['min_margin_at_s']:.1f} s" if r.get("min_margin") is not None else "n/a"
         sa = r.get("static_agreement")
         sa_t = f"max {sa['max_abs_Nm']:.2f} N*m ({100 * sa['max_relative']:.3f} % rel.)" if sa else "n/a"
-        L.append(f"| {nm} | {r['peak_tau_ratio']:.3f} (A{r['peak_tau_joint']}) at t = {r['peak_tau_at_s']:.2f} s | {mm} | "
+        L.append(f"| {md_text(nm)} | {r['peak_tau_ratio']:.3f} (A{r['peak_tau_joint']}) at t = {r['peak_tau_at_s']:.2f} s | {mm} | "
                  f"{r['max_joint_error_rad']:.2e} | {1000 * r.get('max_tcp_error_m', 0.0):.4f} | {sa_t} |")
     L.append("")
     L.append(f"Contacts other than each jaw and the body it grips (PyBullet, every step, both robots): {len(n['contacts'])}.")
     for ct in n["contacts"][:20]:
-        L.append(f"- {ct['bodies'][0]}/{ct['links'][0]} - {ct['bodies'][1]}/{ct['links'][1]} from t = {ct['t_first_s']:.3f} s to {ct['t_last_s']:.3f} s "
+        L.append(f"- {md_text(ct['bodies'][0])}/{md_text(ct['links'][0])} - {md_text(ct['bodies'][1])}/{md_text(ct['links'][1])} from t = {ct['t_first_s']:.3f} s to {ct['t_last_s']:.3f} s "
                  f"({ct['steps']} steps), deepest {1000 * ct['min_distance_m']:.1f} mm")
     if n.get("criteria_not_evaluated"):
         L.append("Termination sets not evaluated (a nominal wrench cannot judge force, torque or fracture): "

@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import InputError
 from ..models.poses import matrix_to_abc, pose_dict
 from .files import atomic_open, atomic_write_text, robot_file
+from .text import csv_field
 
 CSV_COLUMNS = ("t_s", "phase", "q1_rad", "q2_rad", "q3_rad", "q4_rad", "q5_rad", "q6_rad",
                "x_m", "y_m", "z_m", "a_deg", "b_deg", "c_deg")
@@ -141,7 +142,7 @@ def write_trajectory_csv(path, robot, traj, load_period: float | None = None, ro
             if b <= a:
                 continue
             block = np.column_stack([t[a:b], q[a:b], tcp[a:b]])
-            row = "%.3f," + str(ph[a]).replace("%", "%%") + "," + num + "\n"
+            row = "%.3f," + csv_field(ph[a]).replace("%", "%%") + "," + num + "\n"  # a label is user text
             fh.write((row * (b - a)) % tuple(block.ravel().tolist()))  # one % over the block
     return path
 
