@@ -238,7 +238,9 @@ def write_report(out: Path, res, opt, plan=None, att=None) -> None:
                 state = f"feasible (capacity margin {_fmt(s['min_margin'])})"
             else:
                 state = f"not feasible (capacity margin {_fmt(s['min_margin'])})"
-            L.append(f"{i + 1}. [{s['strategy']}] {md_escape(s['change'])}: {state}{where}")
+            # the change is the placement's own sentence (numbers, units such as kN*m, robot names that
+            # are identifiers: casp_twin.models.cell), no user free text: written as it is
+            L.append(f"{i + 1}. [{s['strategy']}] {s['change']}: {state}{where}")
         L.append("")
     if n.get("rejected"):
         L += ["Placements tried before this one (they carry the loads, but their dry run fails):", ""]

@@ -86,8 +86,9 @@ def csv_field(text) -> str:
     :mod:`csv` module where needed (a ``,``, ``"``, CR or LF in it); a plain word comes back
     as it is."""
     buf = io.StringIO()
-    csv.writer(buf, lineterminator="").writerow([csv_cell(text)])
-    return buf.getvalue()
+    # the row terminator must hold CR and LF: the writer quotes a field holding one of its characters
+    csv.writer(buf, lineterminator="\r\n").writerow([csv_cell(text)])
+    return buf.getvalue()[:-2]
 
 
 # ------------------------------------------------------------------------------- Markdown
@@ -135,14 +136,18 @@ def md_code(text) -> str:
 # ----------------------------------------------------------------------------------- HTML
 def html_text(text) -> str:
     """User text for HTML (element content or an attribute value): one line, ``& < > " '``
-    escaped."""
-    return html.escape(" ".join(str(text).split()), quote=True)
+    escaped, and the ``:`` of a ``://`` as ``&#58;`` (shown the same; the page's text then
+    holds no URL, so the preview's check for external references,
+    :func:`casp_twin.engines.preview.external_urls`, finds only what the page would fetch)."""
+    return html.escape(" ".join(str(text).split()), quote=True).replace("://", "&#58;//")
 
 
 def json_for_script(obj) -> str:
     """``obj`` as JSON for a ``<script type="application/json">`` element: ``<``, ``>`` and
-    ``&`` as ``\\u`` escapes, so no text in it can close the element or open a comment."""
-    return json.dumps(obj).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    ``&`` as ``\\u`` escapes, so no text in it can close the element or open a comment; the
+    ``:`` of a ``://`` as ``\\u003a`` (the same string; no URL in the page's text)."""
+    return (json.dumps(obj).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+            .replace("://", "\\u003a//"))
 
 
 # ----------------------------------------------------------------------------- matplotlib

@@ -55,7 +55,6 @@ from ..errors import InputError
 from ..kernels.ik import LABELS
 from ..models.setup import _WNAMES, ArmLoad, Body, Grip, RobotPart, SetupPlan, _fin
 from ..models.two_robot import G
-from ..outputs.files import md_escape
 from .common import (
     _check_path_options,
     _fixture_yaw,
@@ -762,7 +761,7 @@ def to_placement(cand, cell, motion, result=None) -> SetupPlan:
     Tf[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
     Tf[:3, 3] = (fx, fy, f.surface_z + hf / 2)
     bodies.insert(0, Body("fixture_0", "box", (float(lx), float(ly), float(hf)), Tf, "fixture", None, (),
-                          f"the motion's fixture ({md_escape(motion.fixture.name)}): footprint and height from the motion file"))
+                          f"the motion's fixture ({motion.fixture.name}): footprint and height from the motion file"))
     lp = np.asarray(cand.load_point, dtype=float)
     diam = motion.specimen.diameter if motion.specimen is not None and motion.specimen.diameter else SPECIMEN_DIAMETER
     bodies.insert(1, _cyl_body("specimen_0", (fx, fy, f.surface_z + hf), lp, diam / 2, "specimen", None, (),
