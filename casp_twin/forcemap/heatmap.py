@@ -381,7 +381,9 @@ def render_heatmap(
         f"peak {peak / 1e3:.1f} {unit} at (x, y) = ({px:.2f}, {py:.2f}) m"
     )
     from ..outputs.files import atomic_path
+    from ..outputs.text import mpl_plain
 
+    mpl_plain(fig)  # the robot's name is user text: never mathtext
     try:
         with atomic_path(out_png) as tmp:  # never a truncated image under the final name
             fig.savefig(tmp, dpi=dpi, format=Path(out_png).suffix.lstrip(".").lower() or "png")

@@ -142,7 +142,7 @@ def report_section(res, retime_rep=None, robot=None) -> str:
     L += ["| phase | step [ms] | simulated [s] | real-time factor | max joint error [rad] | max TCP error [mm] | torque clipped [steps] |",
           "|---|---:|---:|---:|---:|---:|---:|"]
     for k, v in n["phases"].items():
-        L.append(f"| {k} | {1000 * v['step_s']:g} | {v['simulated_s']:.2f} | {_f(v.get('rt_factor'), 0)} | {v['max_joint_error_rad']:.2e} | "
+        L.append(f"| {md_text(k)} | {1000 * v['step_s']:g} | {v['simulated_s']:.2f} | {_f(v.get('rt_factor'), 0)} | {v['max_joint_error_rad']:.2e} | "
                  f"{1000 * v.get('max_tcp_error_m', 0.0):.4f} | {v['clipped_steps']} |")
     L.append("")
     if retime_rep is not None and retime_rep.checks:
@@ -155,7 +155,7 @@ def report_section(res, retime_rep=None, robot=None) -> str:
             if k in retime_rep.before:
                 b = retime_rep.before[k]
                 rt += f" (before: A{b.worst_joint + 1} at {b.ratio[b.worst_joint]:.3f})"
-            L.append(f"| {k} | {', '.join(f'{r:.3f}' for r in chk.ratio)} | A{j + 1} {chk.ratio[j]:.3f} at t = {chk.at_s[j]:.2f} s | {rt} |")
+            L.append(f"| {md_text(k)} | {', '.join(f'{r:.3f}' for r in chk.ratio)} | A{j + 1} {chk.ratio[j]:.3f} at t = {chk.at_s[j]:.2f} s | {rt} |")
         L.append("")
         if retime_rep.retimed:
             L += ["The dry run retimed the segments above (uniform time scaling, docs/simulation.md); `trajectory.csv` and "
