@@ -300,6 +300,27 @@ def test_markdown_plain_names_unchanged(name):
     assert T.md_text(name) == name
 
 
+def test_simulated_run_with_hostile_names(runs, tmp_path):
+    """``casp simulate --run`` of the hostile one-robot run (a coarse physics step: the outputs
+    are under test, not the physics): the report's simulation section (the material's name in
+    a table cell) and ``simulation.csv`` parse; the force-displacement plot renders."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(runs["one"], run)
+    rc = main(["simulate", "--run", str(run), "--motion", str(runs["one"].parent / "one.yaml"), "--sim-dt", "0.004"])
+    assert rc == 0
+    text = (run / "report.md").read_text()
+    assert check_markdown(text) >= 2  # the title and the specimen material's row
+    row = next(x for x in text.splitlines() if x.startswith("| specimen material |"))
+    tokens = MD.parse(f"| quantity | value |\n|---|---|\n{row}\n")
+    assert sum(tk.type == "td_open" for tk in tokens) == 2 and _inline_texts(tokens)[-1] == HOSTILE
+    from casp_twin.outputs.simulation import CSV_COLUMNS
+
+    check_csv(run / "simulation.csv", len(CSV_COLUMNS))
+    assert (run / "force_displacement.png").read_bytes()[:4] == b"\x89PNG"
+
+
 # ----------------------------------------------------------------------------------- HTML
 class _Page(HTMLParser):
     def __init__(self):
