@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..models.setup import SyncPoint
 from .krl_text import KrlComment, KrlHalt, KrlSignal, KrlWait
+from .text import krl_comment
 
 #: first ``$OUT`` and first ``$IN`` number of the synchronisation signals (one each per sync
 #: point, in order): defaults, NOT the cell's numbers (``DryRunOptions.krl_sync_io``)
@@ -66,7 +67,7 @@ def _jaw_closed_at(traj, t: float) -> bool:
 # --------------------------------------------------------------------------- KRL
 def _ascii(text: str) -> str:
     """One line of plain ASCII for a KRL comment (controllers read the files as ANSI)."""
-    return " ".join(str(text).split()).encode("ascii", "replace").decode("ascii")
+    return krl_comment(" ".join(str(text).split()))
 
 
 def _signal_names(s: SyncPoint) -> tuple[str, str]:
