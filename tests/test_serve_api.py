@@ -132,6 +132,24 @@ def test_every_example_round_trips_through_the_form_and_the_yaml_download(client
         assert actions.parse_motion_yaml(r.text) == data, name
 
 
+@pytest.mark.parametrize("material", [
+    {"name": "S235 lab batch", "base": "steel", "tensile": {"yield_strength": "235 MPa", "ultimate_strength": "360 MPa"}},
+    "aluminum",  # a bundled alias the list does not show
+])
+def test_a_material_block_or_name_survives_the_form(client, material):
+    """An uploaded motion's material block (its own law) or a material name the list does not
+    hold comes back from the form unchanged (it was dropped: the law lost without a word)."""
+    data = actions.example_dict("tensile_25kN")
+    data["specimen"]["material"] = material
+    r = client.post("/ui/upload", files={"file": ("m.yaml", actions.motion_yaml(data), "application/x-yaml")})
+    assert r.status_code == 200
+    form = _form_of(r.text)
+    again = forms.form_to_motion(form)
+    assert again["specimen"]["material"] == material
+    law = actions.validate_motion(again).specimen.law
+    assert law is not None and law.tensile.ultimate_strength == (360e6 if isinstance(material, dict) else 310e6)  # the block's own Rm; 6082-T6
+
+
 def _form_of(html: str) -> dict[str, str]:
     """The fields a browser posts for the form in ``html`` (the template's own names and values)."""
     from html.parser import HTMLParser
@@ -155,6 +173,8 @@ def _form_of(html: str) -> dict[str, str]:
                     self.f[a["name"]] = a.get("value", "")
             elif tag == "select":
                 self.sel, self.first = a.get("name"), None
+            elif tag == "textarea" and a.get("name"):
+                self.area, self.f[a["name"]] = a["name"], ""
             elif tag == "option" and self.sel:
                 self.opt = a
                 self.opt_text = ""
@@ -162,6 +182,8 @@ def _form_of(html: str) -> dict[str, str]:
         def handle_data(self, data):
             if self.opt is not None:
                 self.opt_text += data
+            if getattr(self, "area", None):
+                self.f[self.area] += data
 
         def handle_endtag(self, tag):
             if tag == "option" and self.sel and self.opt is not None:
@@ -174,6 +196,8 @@ def _form_of(html: str) -> dict[str, str]:
                 self.opt = None
             elif tag == "select":
                 self.sel = None
+            elif tag == "textarea":
+                self.area = None
 
     p = P()
     p.feed(html)

@@ -53,6 +53,12 @@ def _vec(form, prefix: str, keys: str) -> list | None:
     return [0 if v is None else v for v in vals]
 
 
+def _yaml(value) -> str:
+    import yaml
+
+    return yaml.safe_dump(value, sort_keys=False, allow_unicode=True, default_flow_style=False).strip()
+
+
 def form_to_motion(form: dict[str, str]) -> dict:
     """The motion dict of a submitted form (keys in the motion file's order)."""
     d: dict[str, Any] = {"name": form.get("name", "").strip()}
@@ -70,7 +76,12 @@ def form_to_motion(form: dict[str, str]) -> dict:
         fx["height_m"] = _num(form.get("fixture_height", ""))
         d["fixture"] = fx
     sp: dict[str, Any] = {}
-    if form.get("material", "").strip():
+    block = form.get("material_block", "").strip()
+    if block:  # a material block (or a name the list does not hold), as YAML: it wins over the list
+        from .actions import parse_motion_yaml
+
+        sp["material"] = parse_motion_yaml(block, "specimen.material")
+    elif form.get("material", "").strip():
         sp["material"] = form["material"].strip()
     for k in ("length_m", "diameter_m"):
         v = _num(form.get(f"specimen_{k}", ""))
@@ -142,6 +153,7 @@ def motion_view(d: dict) -> dict:
     z = (d.get("start") or {}).get("z_m") if isinstance(d.get("start"), dict) else None
     fx = d.get("fixture") if isinstance(d.get("fixture"), dict) else None
     sp = d.get("specimen") if isinstance(d.get("specimen"), dict) else {}
+    mat = sp.get("material") if isinstance(sp, dict) else None
     v: dict[str, Any] = {
         "name": d.get("name", ""), "description": d.get("description", ""),
         "start_kind": "interval" if isinstance(z, list) else "single",
@@ -151,7 +163,9 @@ def motion_view(d: dict) -> dict:
         "fixture_name": (fx or {}).get("name", ""),
         "fixture_length": _at((fx or {}).get("footprint_m"), 0), "fixture_width": _at((fx or {}).get("footprint_m"), 1),
         "fixture_height": (fx or {}).get("height_m", ""),
-        "material": sp.get("material", "") if isinstance(sp.get("material", ""), str) else "",
+        "material": mat if isinstance(mat, str) and mat in MATERIALS else "",
+        # a material block, or a name the list does not hold, is kept as its YAML (never dropped)
+        "material_block": "" if mat is None or (isinstance(mat, str) and mat in MATERIALS) else _yaml(mat),
         "specimen_length_m": sp.get("length_m", ""), "specimen_diameter_m": sp.get("diameter_m", ""),
         "tr": two_robot_view(d.get("two_robot")),
         "paths": [],
