@@ -145,7 +145,7 @@ def dryrun_options(args):
         raise InputError(f"--margin must be a number >= 0 m, got {args.margin}")
     if not (math.isfinite(args.velocity_scale) and 0 < args.velocity_scale <= 1):
         raise InputError(f"--velocity-scale must be in (0, 1], got {args.velocity_scale}")
-    from .outputs.export import KrlIO
+    from .outputs.krl_text import KrlIO
 
     for flag, v, hi in (("--krl-tool", args.krl_tool, 16), ("--krl-base", args.krl_base, 32)):
         if not 1 <= v <= hi:

@@ -349,7 +349,8 @@ def _placed_two(cell, motion, out: Path, opt: DryRunOptions, res: DryRunResult, 
 def _finish_one(cell, motion, robots, plan, cand, att, opt, res, progress, t_all) -> DryRunResult:
     """One robot: the report's numbers, heatmap, exports (trajectory files, KRL, set-up sheet,
     preview), report, simulation."""
-    from .outputs.export import export_rows, write_exports
+    from .outputs.export import write_exports
+    from .outputs.trajectory import export_rows
 
     out, nums = res.out_dir, res.numbers
     pr = res.placement

@@ -42,7 +42,7 @@ def run_files(out_dir, cell, motion, robots, robot_name: str, scene: dict, phase
         (SimResult, RetimeReport, phases after retiming).
     """
     from .engines.timing import DryRunTrajectory, components_from_motion
-    from .outputs.export import write_trajectory_csv, write_trajectory_json
+    from .outputs.trajectory import write_trajectory_csv, write_trajectory_json
     from .sim.dynamics import dyn_params
     from .sim.retime import check_and_retime
 

@@ -38,7 +38,8 @@ from casp_twin.models.cell import load_cell
 from casp_twin.models.motion import load_motion
 from casp_twin.models.robot import robot_for_placement
 from casp_twin.models.setup import ArmLoad, Body, Grip, SetupPlan, SyncPoint
-from casp_twin.outputs.export import CSV_COLUMNS, read_trajectory_csv, write_exports
+from casp_twin.outputs.export import write_exports
+from casp_twin.outputs.trajectory import CSV_COLUMNS, read_trajectory_csv
 from casp_twin.placement.shared import place_shared
 
 REPO = Path(__file__).resolve().parents[1]
@@ -375,7 +376,7 @@ def test_krl_sync_errors(case):
         krl_programs(*args, [SyncPoint("SYNC_" + "X" * 20, t_b, (), "x")], case["opt"])
     # no fixture (mode opposed): the operator hands the specimen into robot_1's open jaw (a HALT
     # before its clamp: robot_2 does not hold it yet); robot_2 clamps on a held part: no HALT there
-    from casp_twin.outputs.export import render_krl
+    from casp_twin.outputs.krl_text import render_krl
 
     free = dataclasses.replace(case["plan"], fixture=None)
     progs = krl_programs(case["cell"], case["motion"], case["robots"], free, case["trajs"], case["sync"], case["opt"])
@@ -511,8 +512,8 @@ def test_krl_resisting_robot_and_pivot_load(case):
     cut into LINs whose chords stay within 0.1 mm of the sampled arc."""
     from casp_twin.engines.timing import TimedPhase
     from casp_twin.models.poses import abc_to_matrix
-    from casp_twin.outputs.export import render_krl
     from casp_twin.outputs.krl import _pivot_load, krl_programs
+    from casp_twin.outputs.krl_text import render_krl
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -569,8 +570,8 @@ def test_krl_shorter_load_holds_as_a_wait(case):
     (common.py: the slower load sets the length): its program has one load LIN (to where its own
     load ends) and then stands still until SYNC_LOAD_END, like a wait."""
     from casp_twin.engines.timing import TimedPhase
-    from casp_twin.outputs.export import render_krl
     from casp_twin.outputs.krl import krl_programs
+    from casp_twin.outputs.krl_text import render_krl
 
     plan, trajs = case["plan"], case["trajs"]
     r1, r2 = plan.robots
@@ -599,7 +600,8 @@ def test_krl_shorter_load_holds_as_a_wait(case):
 def test_file_names_per_set_up():
     """One exporter, one naming rule: a set-up of one robot keeps the one-robot names, several
     robots get _robot_K (KRL: at most 24 characters)."""
-    from casp_twin.outputs.export import export_names, program_name
+    from casp_twin.outputs.export import export_names
+    from casp_twin.outputs.krl import program_name
 
     assert export_names("casp_dryrun", 1) == ("trajectory.csv", "trajectory.json", "casp_dryrun.src", "casp_dryrun.dat",
                                               "setup.png", "setup.pdf", "preview.html")

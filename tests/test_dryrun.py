@@ -24,7 +24,7 @@ def run(case_study_run):
 
 
 def _csv(out):
-    from casp_twin.outputs.export import read_trajectory_csv
+    from casp_twin.outputs.trajectory import read_trajectory_csv
 
     return read_trajectory_csv(out / "trajectory.csv")
 
@@ -301,7 +301,7 @@ def test_fcl_recheck_of_every_sample(run):
 
 
 def test_krl_start_axes_match_placement(run):
-    from casp_twin.outputs.export import parse_krl_dat
+    from casp_twin.outputs.krl_text import parse_krl_dat
 
     rc, out = run
     pl = json.loads((out / "placement.json").read_text())
@@ -449,7 +449,7 @@ def test_blocking_robot_makes_ompl_plan(tmp_path, capsys):
     tj = json.loads((out / "trajectory.json").read_text())
     assert tj["meta"]["scene"]["robot"] == "robot_1"
     np.testing.assert_allclose(tj["meta"]["scene"]["q"]["robot_2"], np.radians([-150, -30, 30, 0, 0, 0]))
-    from casp_twin.outputs.export import parse_krl_dat
+    from casp_twin.outputs.krl_text import parse_krl_dat
 
     assert sum(1 for k in parse_krl_dat(out / "casp_dryrun.dat") if k.startswith("XAP")) >= 3  # via waypoints
     _pybullet_check(out, cell)

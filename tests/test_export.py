@@ -22,22 +22,26 @@ from casp_twin.models.cell import BUNDLED_CELL, load_cell
 from casp_twin.models.motion import load_motion
 from casp_twin.models.poses import abc_to_matrix, matrix_to_abc, pose_matrix
 from casp_twin.models.robot import robot_for_placement
-from casp_twin.outputs.export import (
-    CSV_COLUMNS,
-    KrlIO,
-    KrlLoad,
-    KrlMove,
+from casp_twin.outputs.krl import (
     flange_to_tcp,
     krl_program,
     load_segments,
     monitoring_lines,
-    parse_krl_dat,
     ptp_approximation,
-    read_trajectory_csv,
-    render_krl,
-    trajectory_dict,
     write_krl,
+)
+from casp_twin.outputs.krl_text import (
+    KrlIO,
+    KrlLoad,
+    KrlMove,
+    parse_krl_dat,
+    render_krl,
     write_krl_program,
+)
+from casp_twin.outputs.trajectory import (
+    CSV_COLUMNS,
+    read_trajectory_csv,
+    trajectory_dict,
     write_trajectory_csv,
     write_trajectory_json,
 )
@@ -111,7 +115,7 @@ def test_json_matches_csv(setup, tmp_path):
 def test_load_phase_decimation_and_full_rate(setup, tmp_path):
     """--period: the load phase written every 0.12 s (10 samples) plus its last sample, the
     other phases at every 12 ms sample; None writes every sample; CSV and JSON hold the same rows."""
-    from casp_twin.outputs.export import export_rows
+    from casp_twin.outputs.trajectory import export_rows
 
     robot, lim, T, q0, home, mid, a, ld, r, tr = setup
     rows = export_rows(tr, 0.12)
@@ -140,7 +144,7 @@ def test_abc_unwrapped_through_b90_and_a180():
     through +-180 deg), and every unwrapped triple still gives the same rotation matrix
     (scipy's Euler conversion, R = Rz(A) Ry(B) Rx(C))."""
     from casp_twin.models.poses import matrix_to_abc
-    from casp_twin.outputs.export import unwrap_abc
+    from casp_twin.outputs.trajectory import unwrap_abc
 
     k = np.linspace(0, 1, 201)
     cases = [
@@ -554,7 +558,8 @@ def test_krl_circ_renders_aux_and_end(setup):
     """A hand-made program with a CIRC: 'CIRC AUX, END', both FRAME points declared, the aux
     point on the arc (a quarter circle of 100 mm radius about base z through (0.5, 1.56))."""
     robot, lim, T, q0, *_ = setup
-    from casp_twin.outputs.export import KrlProgram, krl_tool
+    from casp_twin.outputs.krl import krl_tool
+    from casp_twin.outputs.krl_text import KrlProgram
 
     def at(deg):
         Tk = T.copy()

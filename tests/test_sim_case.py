@@ -84,7 +84,7 @@ def test_simulate_run_reruns_only_the_simulation(tmp_path, capsys):
     from casp_twin.models.motion import load_motion
     from casp_twin.models.poses import pose_matrix
     from casp_twin.models.robot import robot_for_placement
-    from casp_twin.outputs.export import write_trajectory_json
+    from casp_twin.outputs.trajectory import write_trajectory_json
 
     motion_file = tmp_path / "spring.yaml"
     motion_file.write_text(yaml.safe_dump({

@@ -242,7 +242,7 @@ def test_engine_pybullet_heatmap_and_map_equal_numpy(tmp_path, capsys):
 
 
 def test_dry_run_retimes_a_too_fast_approach_and_writes_it(cell, robots, tmp_path):
-    from casp_twin.outputs.export import read_trajectory_csv
+    from casp_twin.outputs.trajectory import read_trajectory_csv
     from casp_twin.simulate import run_files
 
     r = robots["robot_1"]

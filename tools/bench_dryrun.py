@@ -127,7 +127,7 @@ def main(argv=None) -> int:
             components_from_motion,
             time_motion,
         )
-        from casp_twin.outputs.export import write_trajectory_csv
+        from casp_twin.outputs.trajectory import write_trajectory_csv
 
         cand = res.placement.best if res.placement is not None else None
         robot = None
@@ -211,7 +211,12 @@ def _writer_ratios(robot, traj, tmp: Path, rounds: int = 3) -> dict:
     times; the ratios are reference time / vectorised time (medians)."""
     import json as _json
 
-    from casp_twin.outputs.export import CSV_COLUMNS, export_rows, tcp_table, write_trajectory_json
+    from casp_twin.outputs.trajectory import (
+        CSV_COLUMNS,
+        export_rows,
+        tcp_table,
+        write_trajectory_json,
+    )
 
     def csv_rows(path):
         tcp = tcp_table(robot, traj.q)
@@ -228,7 +233,7 @@ def _writer_ratios(robot, traj, tmp: Path, rounds: int = 3) -> dict:
                                      "q": np.round(traj.q, 9).tolist(), "xyz": np.round(tcp[:, :3], 9).tolist(),
                                      "abc_deg": np.round(tcp[:, 3:], 6).tolist()}, separators=(",", ":")))
 
-    from casp_twin.outputs.export import write_trajectory_csv
+    from casp_twin.outputs.trajectory import write_trajectory_csv
 
     times: dict = {k: [] for k in ("csv", "csv_ref", "json", "json_ref")}
     for _ in range(rounds):

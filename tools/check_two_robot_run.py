@@ -48,7 +48,7 @@ def check_run(run_dir, cell_file=None, margin: float = 0.02, tol: float = 1e-3) 
 
     from casp_twin.engines.twin import FIELD, Twin
     from casp_twin.models.cell import load_cell
-    from casp_twin.outputs.export import read_trajectory_csv
+    from casp_twin.outputs.trajectory import read_trajectory_csv
     from casp_twin.placement.search import _cached_robot
 
     run = Path(run_dir)

@@ -11,9 +11,6 @@ through one path (:func:`write_exports`):
 * the set-up sheet ``setup.png``/``setup.pdf`` (:mod:`casp_twin.outputs.setup_sheet`);
 * ``preview.html`` (:mod:`casp_twin.outputs.preview`), unless the simulation writes it later with
   the simulated force.
-
-The names of the trajectory and KRL modules are importable from here too (the public API of
-``casp_twin.outputs.export`` before the split).
 """
 
 from __future__ import annotations
@@ -24,56 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from .files import robot_file, robot_role
-from .krl import (  # noqa: F401 (re-exported: the public API before the split)
-    CELL_BASE_NAME,
-    DEFAULT_SYNC_IO,
-    check_set_up,
-    flange_to_tcp,
-    krl_program,
-    krl_programs,
-    krl_tool,
-    load_segments,
-    monitoring_lines,
-    program_name,
-    ptp_approximation,
-    write_krl,
-)
-from .krl_text import (  # noqa: F401 (re-exported)
-    _KRL_NAME,
-    DEFAULT_BASE_NO,
-    DEFAULT_LINE_SPEED,
-    DEFAULT_TOOL_NO,
-    JOINT_PHASES,
-    LINE_PHASES,
-    PHASE_ORDER,
-    KrlComment,
-    KrlHalt,
-    KrlIO,
-    KrlLoad,
-    KrlMove,
-    KrlProgram,
-    KrlSignal,
-    KrlTool,
-    KrlWait,
-    parse_krl_dat,
-    render_krl,
-    write_krl_program,
-)
-from .trajectory import (  # noqa: F401 (re-exported)
-    CSV_COLUMNS,
-    CSV_COLUMNS_V1,
-    LOAD_EXPORT_PERIOD,
-    common_rows,
-    export_rows,
-    read_trajectory_csv,
-    tcp_table,
-    trajectory_dict,
-    unwrap_abc,
-    with_jaw,
-    write_trajectories,
-    write_trajectory_csv,
-    write_trajectory_json,
-)
+from .krl import check_set_up, krl_programs
+from .krl_text import write_krl_program
+from .trajectory import LOAD_EXPORT_PERIOD, write_trajectories
 
 
 def export_names(program: str = "casp_dryrun", n_robots: int = 2) -> tuple[str, ...]:

@@ -63,7 +63,7 @@ class DryRunOptions:
         clamp_s, release_s: the jaw's closing and opening dwell [s].
         export_period: load-phase period of the trajectory files [s] (None: every sample).
         krl_tool_no, krl_base_no, krl_io: the KRL program's tool/base numbers and jaw I/O
-            (:class:`casp_twin.outputs.export.KrlIO` order: close out, open out, closed in, open in).
+            (:class:`casp_twin.outputs.krl_text.KrlIO` order: close out, open out, closed in, open in).
         krl_sync_io: two-robot programs (:mod:`casp_twin.outputs.krl_sync`): the first ``$OUT`` and
             the first ``$IN`` number of the synchronisation signals (one of each per sync point,
             consecutive, in the order of the sync points).
@@ -140,8 +140,8 @@ SEED_MAX = 2**32 - 2
 
 def check_options(opt: DryRunOptions) -> None:
     """Reject bad options before anything is loaded or written (InputError naming the option)."""
-    from ..outputs.export import _KRL_NAME
     from ..outputs.files import check_file_name
+    from ..outputs.krl_text import _KRL_NAME
 
     check_file_name(opt.program, "--program")
     if not _KRL_NAME.match(opt.program):
