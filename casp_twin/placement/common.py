@@ -406,3 +406,9 @@ def collision_free_note(coll: dict, margin: float) -> str:
     walk skipped."""
     n = coll["rejected"]
     return f", collision-free at {margin:g} m ({n} colliding placement{'s' if n != 1 else ''} skipped)"
+
+
+def rz(a: float) -> np.ndarray:
+    """(3, 3) rotation by ``a`` [rad] about z (a set-up turned about the vertical)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..kernels.ik import LABELS
-from ..models.setup import RobotPart, _fin
+from ..models.setup import _WNAMES, RobotPart, _fin
 from .common import (
     ROBOTS,
     _check_path_options,
@@ -60,6 +60,7 @@ from .common import (
     nearest_key,
     roles,
 )
+from .common import rz as _rz
 from .results import Answer
 from .split import _block_rot as _blockrot
 from .text import format_independent  # noqa: F401 (re-exported: casp place's text of every set-up is in .text)
@@ -69,12 +70,7 @@ __all__ = ["IndependentCandidate", "IndependentResult", "format_independent", "i
 
 _MAX_WALK = 60  # branch pairs walked (fine path check, collision check), best first
 _MAX_STEPS = 20000  # common time steps (both robots)
-_WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
 
-
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------- results

@@ -50,7 +50,7 @@ import numpy as np
 from ..errors import InfeasibleError, InputError
 from ..kernels import kinematics as _kin
 from ..kernels.ik import LABELS
-from ..models.setup import RobotPart, _fin
+from ..models.setup import _WNAMES, RobotPart, _fin
 from .common import (
     _cached_robot,
     _check_path_options,
@@ -63,6 +63,7 @@ from .common import (
     nearest_key,
     roles,
 )
+from .common import rz as _rz
 from .results import Answer
 from .split import _block_rot as _blockrot
 from .split import opposed_wrenches
@@ -73,13 +74,8 @@ __all__ = ["OpposedCandidate", "OpposedResult", "format_opposed", "opposed_world
 
 _MAX_WALK = 40  # pairs checked at every step (after the start's collision check), best first
 _MAX_START = 400  # pairs whose start is collision-checked, best first
-_WNAMES = ("fx", "fy", "fz", "ta", "tb", "tc")
 _FLIP = np.diag([1.0, -1.0, -1.0])  # the other robot's TCP frame: the loader's turned 180 deg about x
 
-
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
